@@ -1,0 +1,241 @@
+//! Command-line interface (clap). Command names, flags and JSON fields are interfaces other tools
+//! rely on: add to them, never rename.
+
+use crate::context::World;
+use crate::export::{style_mesh, write_meshes};
+use anyhow::{Context as _, Result};
+use clap::{Parser, Subcommand};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database};
+use serde_json::json;
+use std::ffi::OsString;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// HairBrush: data-driven modelling of strip-based ("hair card") hair.
+#[derive(Debug, Parser)]
+#[command(name = "hairbrush", version, about)]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Top-level commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Inspect the hairstyle database.
+    Db {
+        /// What to do with it.
+        #[command(subcommand)]
+        action: DbAction,
+    },
+    /// Export one model of a style as .glb or .obj.
+    Export(ExportArgs),
+    /// Headless demo: export a selection of styles and print a summary.
+    Demo {
+        /// Output directory.
+        #[arg(long, default_value = "demo-out")]
+        out: PathBuf,
+        /// Database seed.
+        #[arg(long, default_value_t = DEFAULT_SEED)]
+        seed: u64,
+    },
+}
+
+/// Database commands.
+#[derive(Debug, Subcommand)]
+pub enum DbAction {
+    /// List the styles.
+    List {
+        /// Print a JSON array instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Database seed.
+        #[arg(long, default_value_t = DEFAULT_SEED)]
+        seed: u64,
+    },
+    /// Generation time, sizes and the digest of the database.
+    Info {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Database seed.
+        #[arg(long, default_value_t = DEFAULT_SEED)]
+        seed: u64,
+    },
+}
+
+/// Arguments of `export`.
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Style id (see `hairbrush db list`).
+    #[arg(long)]
+    pub style: String,
+    /// Model: 0 is the base, 1.. the variations.
+    #[arg(long, default_value_t = 0)]
+    pub variation: usize,
+    /// Curliness level: 0 straight, 1 wavy, 2 curly, 3 spin-curl, 4 braided.
+    #[arg(long, default_value_t = 0)]
+    pub curl: usize,
+    /// Include the head mesh.
+    #[arg(long)]
+    pub with_head: bool,
+    /// Output file (.glb or .obj).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Database seed.
+    #[arg(long, default_value_t = DEFAULT_SEED)]
+    pub seed: u64,
+}
+
+/// Parses arguments and runs the command.
+pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Result<()> {
+    let cli = Cli::try_parse_from(args).map_err(|e| {
+        // Help and version are not errors.
+        if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) {
+            let _ = e.print();
+            std::process::exit(0);
+        }
+        anyhow::anyhow!("{e}")
+    })?;
+    match cli.command {
+        Command::Db { action } => match action {
+            DbAction::List { json, seed } => db_list(seed, json),
+            DbAction::Info { json, seed } => db_info(seed, json),
+        },
+        Command::Export(args) => export(&args),
+        Command::Demo { out, seed } => demo(&out, seed),
+    }
+}
+
+fn style_rows(db: &Database) -> Vec<serde_json::Value> {
+    db.styles
+        .iter()
+        .map(|s| {
+            json!({
+                "id": s.id,
+                "name": s.name,
+                "kind": s.kind.name(),
+                "n_variations": s.n_variations(),
+                "n_strips": s.n_strips(),
+                "n_outer": s.n_outer(),
+                "curliness_levels": s.curliness_levels,
+                "source": s.source,
+                "tags": s.tags,
+                "mean_length": s.mean_length(),
+                "n_clusters": s.clusters.len(),
+            })
+        })
+        .collect()
+}
+
+fn db_list(seed: u64, as_json: bool) -> Result<()> {
+    let world = World::load(seed)?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&style_rows(&world.db))?);
+        return Ok(());
+    }
+    println!("{:<28} {:<8} {:>6} {:>6} {:>5} {:>5}  name", "id", "kind", "strips", "outer", "vars", "curls");
+    for s in &world.db.styles {
+        println!(
+            "{:<28} {:<8} {:>6} {:>6} {:>5} {:>5}  {}",
+            s.id,
+            s.kind.name(),
+            s.n_strips(),
+            s.n_outer(),
+            s.n_variations(),
+            s.curliness_levels,
+            s.name
+        );
+    }
+    Ok(())
+}
+
+fn db_info(seed: u64, as_json: bool) -> Result<()> {
+    let world = World::load(seed)?;
+    let db = &world.db;
+    let n_strips: usize = db.styles.iter().map(|s| s.n_strips()).sum();
+    let n_models: usize = db.styles.iter().map(|s| s.models.len()).sum();
+    let samples: usize = db.styles.iter().map(|s| s.n_strips() * s.models.len()).sum();
+    let info = json!({
+        "seed": seed,
+        "generator_version": db.generator_version,
+        "digest": db.digest_hex(),
+        "n_styles": db.styles.len(),
+        "n_models": n_models,
+        "n_strips": n_strips,
+        "n_strip_models": samples,
+        "head_ms": world.head_ms,
+        "generate_ms": world.db_ms,
+        "level_set_dims": world.head.level_set().dims(),
+        "level_set_cell": world.head.level_set().cell(),
+    });
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        for (k, v) in info.as_object().into_iter().flatten() {
+            println!("{k:<20} {v}");
+        }
+    }
+    Ok(())
+}
+
+fn curl_arg(k: usize) -> Result<Curl> {
+    Curl::from_index(k).with_context(|| format!("curl level {k} does not exist (0..=4)"))
+}
+
+fn export(args: &ExportArgs) -> Result<()> {
+    crate::export::Format::of(&args.out)?;
+    let world = World::load(args.seed)?;
+    let style = world.db.style(&args.style)?;
+    let mesh = style_mesh(&world.head, style, args.variation, curl_arg(args.curl)?)?;
+    let head_mesh = args.with_head.then(|| world.head.mesh());
+    let files = write_meshes(&args.out, &mesh, head_mesh)?;
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
+    let t0 = Instant::now();
+    let world = World::load(seed)?;
+    println!(
+        "head loaded in {:.0} ms; database of {} styles generated in {:.0} ms (digest {})",
+        world.head_ms,
+        world.db.styles.len(),
+        world.db_ms,
+        &world.db.digest_hex()[..16]
+    );
+    let picks = [
+        ("scalp-short-left", 0, 0),
+        ("scalp-long-middle", 0, 0),
+        ("scalp-long-ponytail-high", 0, 0),
+        ("scalp-long-braid", 0, 0),
+        ("scalp-long-bun", 0, 0),
+        ("scalp-medium-curls", 3, 0),
+        ("scalp-medium-bangs", 0, 1),
+        ("beard-full", 0, 0),
+        ("eyebrow-arched", 0, 0),
+    ];
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for (id, variation, curl) in picks {
+        let style = world.db.style(id)?;
+        let mesh = style_mesh(&world.head, style, variation, curl_arg(curl)?)?;
+        let path = out.join(format!("{id}.glb"));
+        write_meshes(&path, &mesh, Some(world.head.mesh()))?;
+        println!(
+            "{:<28} {:>4} strips {:>7} triangles -> {}",
+            id,
+            style.n_strips(),
+            mesh.n_triangles(),
+            path.display()
+        );
+    }
+    let obj_style = world.db.style("scalp-medium-middle")?;
+    let mesh = style_mesh(&world.head, obj_style, 0, Curl::Straight)?;
+    let files = write_meshes(&out.join("scalp-medium-middle.obj"), &mesh, Some(world.head.mesh()))?;
+    println!("scalp-medium-middle (obj)        -> {}", files[0].display());
+    println!("demo finished in {:.2} s; open the .glb files in any glTF viewer", t0.elapsed().as_secs_f64());
+    Ok(())
+}

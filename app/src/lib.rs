@@ -1,0 +1,9 @@
+//! # hairbrush (the application)
+//!
+//! Wires the crates together for the command line: loading the head and the database, exporting
+//! styles, and the headless demo. `main.rs` only parses arguments and calls in here, so that tests
+//! can drive the same code.
+
+pub mod cli;
+pub mod context;
+pub mod export;

@@ -1,0 +1,738 @@
+//! The head: a triangle mesh parsed from OBJ bytes, its frame (centre and radius of the cranium, +y
+//! up, +z towards the face), the scalp region where roots may sit, the signed-distance level set, and
+//! exact surface queries (`project_to_scalp`, `push_out_of_head`) through R*-trees of its triangles.
+//!
+//! The default head is MakeHuman's hm08 (CC0), embedded in the crate as bytes: head and neck of the
+//! base mesh, in the frame that the MakeHuman hair and eyebrow assets use (units about decimetres).
+
+use crate::error::{CoreError, Result};
+use crate::geom::{Feature, closest_point_triangle};
+use crate::levelset::{LevelSet, SignedSurface};
+use crate::mesh::Mesh;
+use crate::obj::ObjMesh;
+use crate::rng::SplitMix64;
+use glam::{Vec2, Vec3};
+use rstar::{AABB, PointDistance, RTree, RTreeObject};
+use std::collections::BTreeMap;
+
+/// Head and neck of MakeHuman's hm08 base mesh (CC0; see `assets/makehuman/LICENSE-CC0.txt`).
+pub const HM08_HEAD_OBJ: &[u8] = include_bytes!("../assets/makehuman/hm08_head.obj");
+
+/// The cranium as a sphere, and the head's orientation convention (+y up, +z towards the face).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HeadFrame {
+    /// Centre of the cranium.
+    pub center: Vec3,
+    /// Radius of the cranium.
+    pub radius: f32,
+}
+
+impl HeadFrame {
+    /// The hm08 cranium, measured on the mesh.
+    pub const HM08: HeadFrame = HeadFrame {
+        center: Vec3::new(0.0, 7.64, 0.56),
+        radius: 0.87,
+    };
+
+    /// World to head-local coordinates (centre at the origin, cranium radius 1).
+    pub fn to_local(&self, p: Vec3) -> Vec3 {
+        (p - self.center) / self.radius
+    }
+
+    /// Head-local to world coordinates.
+    pub fn to_world(&self, q: Vec3) -> Vec3 {
+        self.center + q * self.radius
+    }
+}
+
+/// Azimuth of a head-local point in degrees: 0 in front (+z), ±90 at the ears, ±180 at the back;
+/// positive towards +x (the character's left).
+pub fn azimuth_degrees(local: Vec3) -> f32 {
+    libm::atan2f(local.x, local.z) * (180.0 / std::f32::consts::PI)
+}
+
+/// The hairline: the lowest head-local height at which scalp begins, as a function of |azimuth|
+/// (piecewise linear between the listed `(degrees, height)` points).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Hairline {
+    /// `(|azimuth| in degrees, lowest local y)`, sorted by azimuth from 0 to 180.
+    pub points: Vec<(f32, f32)>,
+    /// Points farther than this from the sagittal plane (local |x|) below the ear top are ears.
+    pub ear_x: f32,
+    /// Local height of the top of the ears.
+    pub ear_top: f32,
+}
+
+impl Default for Hairline {
+    fn default() -> Self {
+        Self {
+            points: vec![
+                (0.0, 0.50),
+                (30.0, 0.44),
+                (55.0, 0.22),
+                (75.0, 0.04),
+                (100.0, -0.05),
+                (120.0, -0.40),
+                (145.0, -0.68),
+                (180.0, -0.80),
+            ],
+            ear_x: 0.92,
+            ear_top: 0.05,
+        }
+    }
+}
+
+impl Hairline {
+    /// Lowest scalp height at an azimuth.
+    pub fn height_at(&self, azimuth_deg: f32) -> f32 {
+        let a = azimuth_deg.abs().min(180.0);
+        for w in self.points.windows(2) {
+            let ((a0, h0), (a1, h1)) = (w[0], w[1]);
+            if a <= a1 {
+                let t = if a1 > a0 { (a - a0) / (a1 - a0) } else { 0.0 };
+                return h0 + (h1 - h0) * t;
+            }
+        }
+        self.points.last().map(|p| p.1).unwrap_or(0.0)
+    }
+
+    /// Whether a head-local surface point is scalp.
+    pub fn contains(&self, local: Vec3) -> bool {
+        let is_ear = local.x.abs() > self.ear_x && local.y < self.ear_top;
+        !is_ear && local.y >= self.height_at(azimuth_degrees(local))
+    }
+}
+
+/// How to turn OBJ bytes into a head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeadOptions {
+    /// Only faces of this group (all faces when `None`).
+    pub group: Option<String>,
+    /// Only faces whose every vertex lies at or above this height.
+    pub min_y: Option<f32>,
+    /// The cranium; estimated from the mesh (a sphere fitted to its upper part) when `None`.
+    pub frame: Option<HeadFrame>,
+    /// Where the scalp begins.
+    pub hairline: Hairline,
+    /// Level-set grid spacing, relative to the cranium radius.
+    pub cell_relative: f32,
+    /// Level-set margin around the mesh, relative to the cranium radius.
+    pub margin_relative: f32,
+}
+
+impl Default for HeadOptions {
+    fn default() -> Self {
+        Self {
+            group: None,
+            min_y: None,
+            frame: None,
+            hairline: Hairline::default(),
+            cell_relative: 0.035,
+            margin_relative: 0.4,
+        }
+    }
+}
+
+/// A point on the head surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfacePoint {
+    /// Position on the surface.
+    pub position: Vec3,
+    /// Outward unit normal there.
+    pub normal: Vec3,
+    /// Triangle it lies on.
+    pub triangle: u32,
+}
+
+#[derive(Debug, Clone)]
+struct TriangleObject {
+    index: u32,
+    corners: [Vec3; 3],
+}
+
+impl RTreeObject for TriangleObject {
+    type Envelope = AABB<[f32; 3]>;
+    fn envelope(&self) -> Self::Envelope {
+        let [a, b, c] = self.corners;
+        AABB::from_corners(a.min(b).min(c).to_array(), a.max(b).max(c).to_array())
+    }
+}
+
+impl PointDistance for TriangleObject {
+    fn distance_2(&self, point: &[f32; 3]) -> f32 {
+        let p = Vec3::from_array(*point);
+        let [a, b, c] = self.corners;
+        closest_point_triangle(p, a, b, c).0.distance_squared(p)
+    }
+}
+
+/// The triangles of a head with their outward pseudonormals.
+#[derive(Debug, Clone)]
+struct Surface {
+    positions: Vec<Vec3>,
+    triangles: Vec<[u32; 3]>,
+    face_normals: Vec<Vec3>,
+    edge_normals: Vec<[Vec3; 3]>,
+    vertex_normals: Vec<Vec3>,
+}
+
+impl SignedSurface for Surface {
+    fn n_triangles(&self) -> usize {
+        self.triangles.len()
+    }
+    fn triangle(&self, t: usize) -> [Vec3; 3] {
+        self.triangles[t].map(|i| self.positions[i as usize])
+    }
+    fn pseudonormal(&self, t: usize, feature: Feature) -> Vec3 {
+        match feature {
+            Feature::Face => self.face_normals[t],
+            Feature::Edge(e) => self.edge_normals[t][e as usize],
+            Feature::Vertex(v) => self.vertex_normals[self.triangles[t][v as usize] as usize],
+        }
+    }
+}
+
+impl Surface {
+    fn new(positions: Vec<Vec3>, triangles: Vec<[u32; 3]>) -> Self {
+        let face_normals: Vec<Vec3> = triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| positions[i as usize]);
+                (b - a).cross(c - a).normalize_or_zero()
+            })
+            .collect();
+        // Edge pseudonormals: the sum of the adjacent faces' normals (Bærentzen & Aanæs 2005).
+        let mut edge_sum: BTreeMap<(u32, u32), Vec3> = BTreeMap::new();
+        for (t, tri) in triangles.iter().enumerate() {
+            for e in 0..3 {
+                let (a, b) = (tri[e], tri[(e + 1) % 3]);
+                *edge_sum.entry((a.min(b), a.max(b))).or_insert(Vec3::ZERO) += face_normals[t];
+            }
+        }
+        let edge_normals = triangles
+            .iter()
+            .enumerate()
+            .map(|(t, tri)| {
+                std::array::from_fn(|e| {
+                    let (a, b) = (tri[e], tri[(e + 1) % 3]);
+                    edge_sum
+                        .get(&(a.min(b), a.max(b)))
+                        .map(|n| n.normalize_or_zero())
+                        .unwrap_or(face_normals[t])
+                })
+            })
+            .collect();
+        // Vertex pseudonormals: incident face normals weighted by the incident angle.
+        let mut vertex_normals = vec![Vec3::ZERO; positions.len()];
+        for (t, tri) in triangles.iter().enumerate() {
+            for v in 0..3 {
+                let p = positions[tri[v] as usize];
+                let e1 = (positions[tri[(v + 1) % 3] as usize] - p).normalize_or_zero();
+                let e2 = (positions[tri[(v + 2) % 3] as usize] - p).normalize_or_zero();
+                let angle = libm::acosf(e1.dot(e2).clamp(-1.0, 1.0));
+                vertex_normals[tri[v] as usize] += face_normals[t] * angle;
+            }
+        }
+        for n in &mut vertex_normals {
+            *n = n.normalize_or_zero();
+        }
+        Self {
+            positions,
+            triangles,
+            face_normals,
+            edge_normals,
+            vertex_normals,
+        }
+    }
+
+    fn area(&self, t: usize) -> f32 {
+        let [a, b, c] = self.triangle(t);
+        0.5 * (b - a).cross(c - a).length()
+    }
+}
+
+/// A head ready for the pipeline.
+#[derive(Debug, Clone)]
+pub struct Head {
+    surface: Surface,
+    frame: HeadFrame,
+    hairline: Hairline,
+    is_scalp: Vec<bool>,
+    scalp_area: f32,
+    tree: RTree<TriangleObject>,
+    scalp_tree: RTree<TriangleObject>,
+    level_set: LevelSet,
+    mesh: Mesh,
+}
+
+impl Head {
+    /// The default head: MakeHuman hm08.
+    pub fn hm08() -> Result<Self> {
+        Self::from_obj(
+            HM08_HEAD_OBJ,
+            &HeadOptions {
+                frame: Some(HeadFrame::HM08),
+                ..HeadOptions::default()
+            },
+        )
+    }
+
+    /// A head from OBJ bytes.
+    pub fn from_obj(bytes: &[u8], options: &HeadOptions) -> Result<Self> {
+        let obj = ObjMesh::parse(bytes)?;
+        let group = match &options.group {
+            Some(name) => Some(
+                obj.group_index(name)
+                    .ok_or_else(|| CoreError::Head(format!("the obj has no group named {name:?}")))?,
+            ),
+            None => None,
+        };
+        let mut remap = vec![u32::MAX; obj.positions.len()];
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for face in obj.faces.iter().filter(|f| group.is_none_or(|g| f.group == g)) {
+            let keep = options
+                .min_y
+                .is_none_or(|y| face.corners.iter().all(|c| obj.positions[c.v as usize].y >= y));
+            if !keep {
+                continue;
+            }
+            let ids: Vec<u32> = face
+                .corners
+                .iter()
+                .map(|c| {
+                    let slot = &mut remap[c.v as usize];
+                    if *slot == u32::MAX {
+                        *slot = positions.len() as u32;
+                        positions.push(obj.positions[c.v as usize]);
+                    }
+                    *slot
+                })
+                .collect();
+            for k in 1..ids.len() - 1 {
+                let tri = [ids[0], ids[k], ids[k + 1]];
+                let [a, b, c] = tri.map(|i| positions[i as usize]);
+                if (b - a).cross(c - a).length_squared() > 1e-16 {
+                    triangles.push(tri);
+                }
+            }
+        }
+        if triangles.len() < 4 {
+            return Err(CoreError::Head(format!(
+                "only {} usable triangles after filtering; a head needs a closed-ish surface",
+                triangles.len()
+            )));
+        }
+        let surface = Surface::new(positions, triangles);
+        let frame = match options.frame {
+            Some(f) => f,
+            None => fit_cranium(&surface.positions)?,
+        };
+        if !(frame.center.is_finite() && frame.radius.is_finite() && frame.radius > 0.0) {
+            return Err(CoreError::Head(format!("invalid head frame {frame:?}")));
+        }
+        let is_scalp: Vec<bool> = (0..surface.triangles.len())
+            .map(|t| {
+                let [a, b, c] = surface.triangle(t);
+                let centroid = (a + b + c) / 3.0;
+                surface.face_normals[t].dot(centroid - frame.center) > 0.0
+                    && options.hairline.contains(frame.to_local(centroid))
+            })
+            .collect();
+        let scalp_area: f32 = (0..surface.triangles.len())
+            .filter(|&t| is_scalp[t])
+            .map(|t| surface.area(t))
+            .sum();
+        if scalp_area <= 0.0 {
+            return Err(CoreError::Head("the hairline leaves no scalp on this mesh".into()));
+        }
+        let objects: Vec<TriangleObject> = (0..surface.triangles.len())
+            .map(|t| TriangleObject {
+                index: t as u32,
+                corners: surface.triangle(t),
+            })
+            .collect();
+        let scalp_objects = objects.iter().filter(|o| is_scalp[o.index as usize]).cloned().collect();
+        let level_set = LevelSet::build(
+            &surface,
+            options.cell_relative * frame.radius,
+            options.margin_relative * frame.radius,
+        );
+        let mut mesh = Mesh {
+            positions: surface.positions.clone(),
+            normals: Vec::new(),
+            uvs: vec![Vec2::ZERO; surface.positions.len()],
+            indices: surface.triangles.iter().flatten().copied().collect(),
+        };
+        mesh.recompute_normals();
+        Ok(Self {
+            surface,
+            frame,
+            hairline: options.hairline.clone(),
+            is_scalp,
+            scalp_area,
+            tree: RTree::bulk_load(objects),
+            scalp_tree: RTree::bulk_load(scalp_objects),
+            level_set,
+            mesh,
+        })
+    }
+
+    /// The cranium frame.
+    pub fn frame(&self) -> HeadFrame {
+        self.frame
+    }
+
+    /// The hairline that defines the scalp.
+    pub fn hairline(&self) -> &Hairline {
+        &self.hairline
+    }
+
+    /// The level set.
+    pub fn level_set(&self) -> &LevelSet {
+        &self.level_set
+    }
+
+    /// The head as a renderable mesh (smooth normals, no texture coordinates).
+    pub fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+
+    /// Number of triangles, and how many of them are scalp.
+    pub fn triangle_counts(&self) -> (usize, usize) {
+        (self.surface.triangles.len(), self.is_scalp.iter().filter(|s| **s).count())
+    }
+
+    /// Area of the scalp.
+    pub fn scalp_area(&self) -> f32 {
+        self.scalp_area
+    }
+
+    /// Whether triangle `t` is scalp.
+    pub fn is_scalp_triangle(&self, t: u32) -> bool {
+        self.is_scalp.get(t as usize).copied().unwrap_or(false)
+    }
+
+    fn surface_point(&self, tree: &RTree<TriangleObject>, p: Vec3) -> Option<(SurfacePoint, f32)> {
+        if !p.is_finite() {
+            return None;
+        }
+        let object = tree.nearest_neighbor(p.to_array())?;
+        let [a, b, c] = object.corners;
+        let (q, feature) = closest_point_triangle(p, a, b, c);
+        let normal = self.surface.pseudonormal(object.index as usize, feature);
+        let normal = if normal == Vec3::ZERO { self.surface.face_normals[object.index as usize] } else { normal };
+        let distance = p.distance(q);
+        let signed = if (p - q).dot(normal) < 0.0 { -distance } else { distance };
+        Some((
+            SurfacePoint {
+                position: q,
+                normal,
+                triangle: object.index,
+            },
+            signed,
+        ))
+    }
+
+    /// The closest point of the scalp to `p` (the attach brush and root anchoring); `None` for a
+    /// non-finite `p`.
+    pub fn project_to_scalp(&self, p: Vec3) -> Option<SurfacePoint> {
+        self.surface_point(&self.scalp_tree, p).map(|(s, _)| s)
+    }
+
+    /// The closest point of the whole head surface to `p`.
+    pub fn project_to_surface(&self, p: Vec3) -> Option<SurfacePoint> {
+        self.surface_point(&self.tree, p).map(|(s, _)| s)
+    }
+
+    /// Exact signed distance to the head surface (negative inside); `NaN` for a non-finite `p`.
+    pub fn signed_distance_exact(&self, p: Vec3) -> f32 {
+        self.surface_point(&self.tree, p).map(|(_, d)| d).unwrap_or(f32::NAN)
+    }
+
+    /// Whether `p` lies inside the head: the level set decides far from the surface, exact
+    /// geometry near it.
+    pub fn is_inside(&self, p: Vec3) -> bool {
+        let coarse = self.level_set.signed_distance(p);
+        if coarse.abs() > 2.0 * self.level_set.cell() {
+            return coarse < 0.0;
+        }
+        self.signed_distance_exact(p) < 0.0
+    }
+
+    /// `p` if it lies at least `clearance` outside the head; otherwise its projection onto the surface,
+    /// lifted `clearance` along the outward normal (the paper's collision resolution, refined with
+    /// exact geometry near the surface).
+    pub fn push_out_of_head(&self, p: Vec3, clearance: f32) -> Vec3 {
+        let coarse = self.level_set.signed_distance(p);
+        if coarse > clearance + 2.0 * self.level_set.cell() {
+            return p;
+        }
+        let mut q = p;
+        for _ in 0..3 {
+            let Some((surface, signed)) = self.surface_point(&self.tree, q) else { return p };
+            if signed >= clearance * 0.999 {
+                break;
+            }
+            q = surface.position + surface.normal * clearance;
+        }
+        q
+    }
+
+    /// Blue-noise samples of the head surface where `region(local_position, normal)` holds: at least
+    /// `spacing` apart, deterministic for a seed. Candidates are drawn area-proportionally on the
+    /// triangles, shuffled, and accepted greedily (dart throwing over a fixed candidate set).
+    pub fn sample_surface(
+        &self,
+        region: impl Fn(Vec3, Vec3) -> bool,
+        spacing: f32,
+        seed: u64,
+    ) -> Vec<SurfacePoint> {
+        let mut rng = SplitMix64::new(seed);
+        let density = 8.0 / (spacing * spacing);
+        let mut candidates = Vec::new();
+        for t in 0..self.surface.triangles.len() {
+            let [a, b, c] = self.surface.triangle(t);
+            let expected = self.surface.area(t) * density;
+            let mut count = expected.floor() as usize;
+            if rng.next_f32() < expected - count as f32 {
+                count += 1;
+            }
+            for _ in 0..count {
+                let (mut u, mut v) = (rng.next_f32(), rng.next_f32());
+                if u + v > 1.0 {
+                    (u, v) = (1.0 - u, 1.0 - v);
+                }
+                let p = a + (b - a) * u + (c - a) * v;
+                let normal = self.surface.face_normals[t];
+                if region(self.frame.to_local(p), normal) {
+                    candidates.push(SurfacePoint {
+                        position: p,
+                        normal,
+                        triangle: t as u32,
+                    });
+                }
+            }
+        }
+        rng.shuffle(&mut candidates);
+        let mut grid = PointGrid::new(spacing);
+        let mut accepted = Vec::new();
+        for cand in candidates {
+            if grid.any_within(cand.position, spacing) {
+                continue;
+            }
+            grid.insert(cand.position);
+            accepted.push(cand);
+        }
+        accepted
+    }
+
+    /// Blue-noise samples of the scalp.
+    pub fn sample_scalp(&self, spacing: f32, seed: u64) -> Vec<SurfacePoint> {
+        let hairline = self.hairline.clone();
+        let center = self.frame.center;
+        let frame = self.frame;
+        self.sample_surface(
+            move |local, normal| normal.dot(frame.to_world(local) - center) > 0.0 && hairline.contains(local),
+            spacing,
+            seed,
+        )
+    }
+}
+
+/// A uniform hash grid of points for minimum-distance checks (a sorted map: deterministic, no hashing).
+struct PointGrid {
+    cell: f32,
+    cells: BTreeMap<(i32, i32, i32), Vec<Vec3>>,
+}
+
+impl PointGrid {
+    fn new(cell: f32) -> Self {
+        Self {
+            cell,
+            cells: BTreeMap::new(),
+        }
+    }
+
+    fn key(&self, p: Vec3) -> (i32, i32, i32) {
+        let k = (p / self.cell).floor();
+        (k.x as i32, k.y as i32, k.z as i32)
+    }
+
+    fn insert(&mut self, p: Vec3) {
+        let key = self.key(p);
+        self.cells.entry(key).or_default().push(p);
+    }
+
+    fn any_within(&self, p: Vec3, radius: f32) -> bool {
+        let (x, y, z) = self.key(p);
+        let r2 = radius * radius;
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some(points) = self.cells.get(&(x + dx, y + dy, z + dz)) {
+                        if points.iter().any(|q| q.distance_squared(p) < r2) {
+                            return true;
+                        }
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Fits a sphere (algebraically, least squares) to the vertices in the upper 35 % of the mesh's height:
+/// on a head that is the cranium, above the ears and the face.
+fn fit_cranium(positions: &[Vec3]) -> Result<HeadFrame> {
+    let (lo, hi) = positions
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p.y), hi.max(p.y)));
+    let cut = hi - 0.35 * (hi - lo);
+    // Normal equations of |p|² = 2 c·p + k, in f64.
+    let mut ata = [[0.0f64; 4]; 4];
+    let mut atb = [0.0f64; 4];
+    let mut n = 0usize;
+    for p in positions.iter().filter(|p| p.y >= cut) {
+        let row = [2.0 * p.x as f64, 2.0 * p.y as f64, 2.0 * p.z as f64, 1.0];
+        let rhs = p.length_squared() as f64;
+        for i in 0..4 {
+            for j in 0..4 {
+                ata[i][j] += row[i] * row[j];
+            }
+            atb[i] += row[i] * rhs;
+        }
+        n += 1;
+    }
+    if n < 4 {
+        return Err(CoreError::Head("too few vertices to fit the cranium".into()));
+    }
+    let x = solve4(ata, atb).ok_or_else(|| CoreError::Head("cranium fit is singular".into()))?;
+    let center = Vec3::new(x[0] as f32, x[1] as f32, x[2] as f32);
+    let r2 = x[3] + (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]);
+    if r2 <= 0.0 {
+        return Err(CoreError::Head("cranium fit gave a negative radius".into()));
+    }
+    Ok(HeadFrame {
+        center,
+        radius: r2.sqrt() as f32,
+    })
+}
+
+/// Gaussian elimination with partial pivoting on a 4×4 system.
+fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Option<[f64; 4]> {
+    for col in 0..4 {
+        let pivot = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in col + 1..4 {
+            let f = a[row][col] / a[col][col];
+            for k in col..4 {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0f64; 4];
+    for row in (0..4).rev() {
+        let s: f64 = (row + 1..4).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::OnceLock;
+
+    fn head() -> &'static Head {
+        static HEAD: OnceLock<Head> = OnceLock::new();
+        HEAD.get_or_init(|| Head::hm08().expect("hm08 loads"))
+    }
+
+    #[test]
+    fn hm08_has_a_plausible_scalp_and_frame() {
+        let h = head();
+        let (n_tris, n_scalp) = h.triangle_counts();
+        assert!(n_tris > 5000, "{n_tris}");
+        assert!(n_scalp > 500 && n_scalp < n_tris / 2, "{n_scalp} of {n_tris}");
+        // About half a sphere of radius 0.87 (2π r² ≈ 4.8), a little less for the forehead and ears.
+        assert!((2.5..5.5).contains(&h.scalp_area()), "{}", h.scalp_area());
+        let fitted = fit_cranium(&h.surface.positions).expect("fit");
+        assert!(fitted.center.distance(HeadFrame::HM08.center) < 0.15, "{fitted:?}");
+        assert!((fitted.radius - HeadFrame::HM08.radius).abs() < 0.15, "{fitted:?}");
+    }
+
+    #[test]
+    fn level_set_signs_and_distances() {
+        let h = head();
+        let c = h.frame().center;
+        assert!(h.level_set().signed_distance(c) < -0.5);
+        assert!(h.is_inside(c));
+        let above = c + Vec3::Y * 1.5;
+        assert!(!h.is_inside(above));
+        // Compare the grid with exact distances near the surface, in every direction.
+        let mut rng = SplitMix64::new(3);
+        let mut worst = 0.0f32;
+        for _ in 0..300 {
+            let dir = Vec3::new(rng.range(-1.0, 1.0), rng.range(-0.2, 1.0), rng.range(-1.0, 1.0)).normalize();
+            let surface = h.project_to_surface(c + dir * 2.0).expect("finite");
+            let p = surface.position + surface.normal * rng.range(-0.08, 0.08);
+            let exact = h.signed_distance_exact(p);
+            let grid = h.level_set().signed_distance(p);
+            worst = worst.max((exact - grid).abs());
+        }
+        assert!(worst < 0.5 * h.level_set().cell() + 0.01, "worst grid error {worst}");
+    }
+
+    #[test]
+    fn push_out_and_project() {
+        let h = head();
+        let c = h.frame().center;
+        let mut rng = SplitMix64::new(9);
+        for _ in 0..200 {
+            let dir = Vec3::new(rng.range(-1.0, 1.0), rng.range(0.0, 1.0), rng.range(-1.0, 1.0)).normalize();
+            let inside = c + dir * rng.range(0.1, 0.8);
+            let out = h.push_out_of_head(inside, 0.01);
+            assert!(h.signed_distance_exact(out) > 0.009, "{inside} -> {out}");
+            let grid_out = h.level_set().push_out(inside, 0.03);
+            assert!(h.signed_distance_exact(grid_out) > 0.0, "{inside} -> {grid_out}");
+            let s = h.project_to_scalp(c + dir * 3.0).expect("finite");
+            assert!(h.is_scalp_triangle(s.triangle));
+            assert!((s.normal.length() - 1.0).abs() < 1e-4);
+        }
+        let far = c + Vec3::new(0.0, 3.0, 0.0);
+        assert_eq!(h.push_out_of_head(far, 0.01), far);
+        assert!(h.project_to_scalp(Vec3::NAN).is_none());
+    }
+
+    #[test]
+    fn surface_sampling_is_blue_noise_and_deterministic() {
+        let h = head();
+        let a = h.sample_scalp(0.12, 5);
+        let b = h.sample_scalp(0.12, 5);
+        assert_eq!(a, b);
+        assert!(a.len() > 150, "{}", a.len());
+        for (i, p) in a.iter().enumerate() {
+            for q in &a[i + 1..] {
+                assert!(p.position.distance(q.position) >= 0.12);
+            }
+            assert!(h.is_scalp_triangle(p.triangle));
+        }
+    }
+
+    #[test]
+    fn bad_heads_are_rejected() {
+        assert!(Head::from_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", &HeadOptions::default()).is_err());
+        let opts = HeadOptions {
+            group: Some("nope".into()),
+            ..HeadOptions::default()
+        };
+        let err = Head::from_obj(HM08_HEAD_OBJ, &opts).expect_err("missing group");
+        assert!(err.to_string().contains("nope"));
+    }
+}

@@ -1,0 +1,316 @@
+//! The dense signed-distance level set around the head (the paper's collision resolution): a regular
+//! grid storing, at each node, the signed distance to the head surface (negative inside) and the unit
+//! direction towards the nearest surface point.
+//!
+//! Built in three passes, all linear in the grid size: exact distances in a narrow band around every
+//! triangle (signed with angle-weighted pseudonormals), inside/outside of the remaining nodes by a flood
+//! fill from the grid's outer faces, and nearest points propagated to the remaining nodes by one
+//! forward and one backward raster sweep over the 26-neighbourhood.
+
+use crate::geom::{Feature, closest_point_triangle};
+use glam::Vec3;
+use std::collections::VecDeque;
+
+/// The triangle soup a level set is built from, with the pseudonormals that sign distances.
+pub trait SignedSurface {
+    /// Number of triangles.
+    fn n_triangles(&self) -> usize;
+    /// Corner positions of triangle `t`.
+    fn triangle(&self, t: usize) -> [Vec3; 3];
+    /// Outward pseudonormal of a feature of triangle `t`.
+    fn pseudonormal(&self, t: usize, feature: Feature) -> Vec3;
+}
+
+/// A signed-distance grid. Nodes sit at `origin + cell · (i, j, k)`.
+#[derive(Debug, Clone)]
+pub struct LevelSet {
+    origin: Vec3,
+    cell: f32,
+    dims: [usize; 3],
+    distance: Vec<f32>,
+    direction: Vec<Vec3>,
+}
+
+const UNSET: u32 = u32::MAX;
+
+impl LevelSet {
+    /// Builds the level set of `surface` on a grid of spacing `cell` covering its bounds plus `margin`
+    /// on every side but the bottom (−y): a head mesh is open at the neck, and the grid stops there so
+    /// that the flood fill cannot leak through the opening.
+    pub fn build(surface: &impl SignedSurface, cell: f32, margin: f32) -> Self {
+        let n_tris = surface.n_triangles();
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        for t in 0..n_tris {
+            for p in surface.triangle(t) {
+                lo = lo.min(p);
+                hi = hi.max(p);
+            }
+        }
+        let origin = Vec3::new(lo.x - margin, lo.y, lo.z - margin);
+        let top = Vec3::new(hi.x + margin, hi.y + margin, hi.z + margin);
+        let dims = [0, 1, 2].map(|a| (((top[a] - origin[a]) / cell).ceil() as usize + 1).max(2));
+        let n_nodes = dims[0] * dims[1] * dims[2];
+        let node = |i: usize, j: usize, k: usize| i + dims[0] * (j + dims[1] * k);
+        let position =
+            |i: usize, j: usize, k: usize| origin + Vec3::new(i as f32, j as f32, k as f32) * cell;
+
+        // Pass 1: exact distances in a band of two cells around every triangle.
+        let band = 2.0 * cell;
+        let mut best = vec![f32::INFINITY; n_nodes];
+        let mut nearest = vec![Vec3::ZERO; n_nodes];
+        let mut sign = vec![1.0f32; n_nodes];
+        let mut owner = vec![UNSET; n_nodes];
+        for t in 0..n_tris {
+            let [a, b, c] = surface.triangle(t);
+            let tlo = a.min(b).min(c) - Vec3::splat(band);
+            let thi = a.max(b).max(c) + Vec3::splat(band);
+            let range = |axis: usize| {
+                let from = ((tlo[axis] - origin[axis]) / cell).floor().max(0.0) as usize;
+                let to = (((thi[axis] - origin[axis]) / cell).ceil().max(0.0) as usize).min(dims[axis] - 1);
+                from..=to
+            };
+            for k in range(2) {
+                for j in range(1) {
+                    for i in range(0) {
+                        let p = position(i, j, k);
+                        let (q, feature) = closest_point_triangle(p, a, b, c);
+                        let d = p.distance(q);
+                        let idx = node(i, j, k);
+                        if d < band && d < best[idx] {
+                            best[idx] = d;
+                            nearest[idx] = q;
+                            owner[idx] = t as u32;
+                            sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 { -1.0 } else { 1.0 };
+                        }
+                    }
+                }
+            }
+        }
+
+        // Pass 2: nodes off the band are outside iff a flood fill from the open faces reaches them.
+        let mut outside = vec![false; n_nodes];
+        let mut queue = VecDeque::new();
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let on_face = i == 0 || i == dims[0] - 1 || j == dims[1] - 1 || k == 0 || k == dims[2] - 1;
+                    let idx = node(i, j, k);
+                    if on_face && owner[idx] == UNSET {
+                        outside[idx] = true;
+                        queue.push_back((i, j, k));
+                    }
+                }
+            }
+        }
+        while let Some((i, j, k)) = queue.pop_front() {
+            let neighbours = [
+                (i.wrapping_sub(1), j, k),
+                (i + 1, j, k),
+                (i, j.wrapping_sub(1), k),
+                (i, j + 1, k),
+                (i, j, k.wrapping_sub(1)),
+                (i, j, k + 1),
+            ];
+            for (a, b, c) in neighbours {
+                if a < dims[0] && b < dims[1] && c < dims[2] {
+                    let idx = node(a, b, c);
+                    if owner[idx] == UNSET && !outside[idx] {
+                        outside[idx] = true;
+                        queue.push_back((a, b, c));
+                    }
+                }
+            }
+        }
+        for idx in 0..n_nodes {
+            if owner[idx] == UNSET {
+                sign[idx] = if outside[idx] { 1.0 } else { -1.0 };
+            }
+        }
+
+        // Pass 3: propagate nearest surface points to the nodes off the band.
+        let mut has = owner.iter().map(|&o| o != UNSET).collect::<Vec<bool>>();
+        let offsets: Vec<(isize, isize, isize)> = (-1..=1)
+            .flat_map(|dk| (-1..=1).flat_map(move |dj| (-1..=1).map(move |di| (di, dj, dk))))
+            .filter(|&(di, dj, dk)| (dk, dj, di) < (0, 0, 0))
+            .collect();
+        for backward in [false, true] {
+            let sgn: isize = if backward { -1 } else { 1 };
+            for kk in 0..dims[2] {
+                let k = if backward { dims[2] - 1 - kk } else { kk };
+                for jj in 0..dims[1] {
+                    let j = if backward { dims[1] - 1 - jj } else { jj };
+                    for ii in 0..dims[0] {
+                        let i = if backward { dims[0] - 1 - ii } else { ii };
+                        let idx = node(i, j, k);
+                        if owner[idx] != UNSET {
+                            continue;
+                        }
+                        let p = position(i, j, k);
+                        for &(di, dj, dk) in &offsets {
+                            let (a, b, c) = (i as isize + sgn * di, j as isize + sgn * dj, k as isize + sgn * dk);
+                            if a < 0 || b < 0 || c < 0 {
+                                continue;
+                            }
+                            let (a, b, c) = (a as usize, b as usize, c as usize);
+                            if a >= dims[0] || b >= dims[1] || c >= dims[2] {
+                                continue;
+                            }
+                            let nidx = node(a, b, c);
+                            if has[nidx] {
+                                let d = p.distance(nearest[nidx]);
+                                if d < best[idx] {
+                                    best[idx] = d;
+                                    nearest[idx] = nearest[nidx];
+                                    has[idx] = true;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+
+        let mut distance = Vec::with_capacity(n_nodes);
+        let mut direction = Vec::with_capacity(n_nodes);
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let idx = node(i, j, k);
+                    let d = if best[idx].is_finite() { best[idx] } else { margin };
+                    distance.push(sign[idx] * d);
+                    let to_surface = nearest[idx] - position(i, j, k);
+                    direction.push(if has[idx] { to_surface.normalize_or_zero() } else { Vec3::ZERO });
+                }
+            }
+        }
+        Self {
+            origin,
+            cell,
+            dims,
+            distance,
+            direction,
+        }
+    }
+
+    /// Grid spacing.
+    pub fn cell(&self) -> f32 {
+        self.cell
+    }
+
+    /// Nodes along x, y and z.
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// Position of node (0, 0, 0).
+    pub fn origin(&self) -> Vec3 {
+        self.origin
+    }
+
+    /// Bytes held by the grid.
+    pub fn memory_bytes(&self) -> usize {
+        self.distance.len() * (4 + 12)
+    }
+
+    fn upper(&self) -> Vec3 {
+        self.origin
+            + Vec3::new(
+                (self.dims[0] - 1) as f32,
+                (self.dims[1] - 1) as f32,
+                (self.dims[2] - 1) as f32,
+            ) * self.cell
+    }
+
+    /// Signed distance at node `(i, j, k)` and the unit direction stored there.
+    pub fn node(&self, i: usize, j: usize, k: usize) -> Option<(f32, Vec3)> {
+        if i >= self.dims[0] || j >= self.dims[1] || k >= self.dims[2] {
+            return None;
+        }
+        let idx = i + self.dims[0] * (j + self.dims[1] * k);
+        Some((self.distance[idx], self.direction[idx]))
+    }
+
+    /// Trilinear signed distance at `p` and its gradient. Outside the grid, the value at the nearest
+    /// grid point plus the distance to the grid.
+    pub fn sample(&self, p: Vec3) -> (f32, Vec3) {
+        let clamped = p.clamp(self.origin, self.upper());
+        let out = p - clamped;
+        let local = (clamped - self.origin) * (1.0 / self.cell);
+        // `local` is non-negative after clamping, so truncation is the floor (and much cheaper than
+        // libm's floorf).
+        let i0 = [
+            (local.x as usize).min(self.dims[0] - 2),
+            (local.y as usize).min(self.dims[1] - 2),
+            (local.z as usize).min(self.dims[2] - 2),
+        ];
+        let f = Vec3::new(
+            local.x - i0[0] as f32,
+            local.y - i0[1] as f32,
+            local.z - i0[2] as f32,
+        );
+        let nx = self.dims[0];
+        let nxy = self.dims[0] * self.dims[1];
+        let base = i0[0] + nx * i0[1] + nxy * i0[2];
+        let c = |di: usize, dj: usize, dk: usize| self.distance[base + di + nx * dj + nxy * dk];
+        let (c000, c100, c010, c110) = (c(0, 0, 0), c(1, 0, 0), c(0, 1, 0), c(1, 1, 0));
+        let (c001, c101, c011, c111) = (c(0, 0, 1), c(1, 0, 1), c(0, 1, 1), c(1, 1, 1));
+        let x00 = c000 + (c100 - c000) * f.x;
+        let x10 = c010 + (c110 - c010) * f.x;
+        let x01 = c001 + (c101 - c001) * f.x;
+        let x11 = c011 + (c111 - c011) * f.x;
+        let y0 = x00 + (x10 - x00) * f.y;
+        let y1 = x01 + (x11 - x01) * f.y;
+        let value = y0 + (y1 - y0) * f.z;
+        let gx = {
+            let a = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * f.y;
+            let b = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * f.y;
+            a + (b - a) * f.z
+        };
+        let gy = {
+            let a = x10 - x00;
+            let b = x11 - x01;
+            a + (b - a) * f.z
+        };
+        let gz = y1 - y0;
+        let gradient = Vec3::new(gx, gy, gz) / self.cell;
+        let out_len = out.length();
+        if out_len > 0.0 {
+            (value + out_len, out / out_len)
+        } else {
+            (value, gradient)
+        }
+    }
+
+    /// Signed distance at `p` (trilinear), negative inside.
+    pub fn signed_distance(&self, p: Vec3) -> f32 {
+        self.sample(p).0
+    }
+
+    /// Moves `p` along the level set's gradient until it lies at least `clearance` outside the surface
+    /// (a few fixed Newton steps, so the cost and the result are deterministic).
+    pub fn push_out(&self, p: Vec3, clearance: f32) -> Vec3 {
+        let mut q = p;
+        for _ in 0..4 {
+            let (d, g) = self.sample(q);
+            if d >= clearance {
+                break;
+            }
+            let mut n = g.normalize_or_zero();
+            if n == Vec3::ZERO {
+                n = self.fallback_outward(q, d);
+            }
+            q += n * (clearance - d);
+        }
+        q
+    }
+
+    /// Outward direction from the stored nearest-surface direction of the closest node.
+    fn fallback_outward(&self, p: Vec3, d: f32) -> Vec3 {
+        let local = ((p.clamp(self.origin, self.upper()) - self.origin) / self.cell).round();
+        let (i, j, k) = (local.x as usize, local.y as usize, local.z as usize);
+        let dir = self.node(i, j, k).map(|(_, dir)| dir).unwrap_or(Vec3::Y);
+        let n = if d < 0.0 { dir } else { -dir };
+        if n == Vec3::ZERO { Vec3::Y } else { n }
+    }
+}

@@ -1,0 +1,221 @@
+//! Triangle meshes, and the reconstruction of U-shaped strip meshes from strip samples.
+//!
+//! A strip's cross-section at a sample is a parabola in its (r, n) plane: the centre lies on the medial
+//! axis and the edges rise by `curvature · width / 2` along `n`, away from the head, so no part of a
+//! card rooted on the scalp dips under it. `v` runs from 0 at the root to 1 at the tip, `u` across.
+
+use crate::error::{CoreError, Result};
+use crate::strip::{N_SAMPLES, Strip};
+use glam::{Vec2, Vec3};
+use sha2::{Digest, Sha256};
+
+/// An indexed triangle mesh with per-vertex normals and texture coordinates.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions.
+    pub positions: Vec<Vec3>,
+    /// Unit vertex normals.
+    pub normals: Vec<Vec3>,
+    /// Texture coordinates.
+    pub uvs: Vec<Vec2>,
+    /// Triangle list, counter-clockwise seen from the normals' side.
+    pub indices: Vec<u32>,
+}
+
+impl Mesh {
+    /// Number of triangles.
+    pub fn n_triangles(&self) -> usize {
+        self.indices.len() / 3
+    }
+
+    /// Appends `other`, re-basing its indices.
+    pub fn append(&mut self, other: &Mesh) {
+        let base = self.positions.len() as u32;
+        self.positions.extend_from_slice(&other.positions);
+        self.normals.extend_from_slice(&other.normals);
+        self.uvs.extend_from_slice(&other.uvs);
+        self.indices.extend(other.indices.iter().map(|i| i + base));
+    }
+
+    /// Axis-aligned bounds `(min, max)`; `None` when empty.
+    pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
+        let first = *self.positions.first()?;
+        Some(
+            self.positions
+                .iter()
+                .fold((first, first), |(lo, hi), p| (lo.min(*p), hi.max(*p))),
+        )
+    }
+
+    /// Canonical little-endian bytes: counts, then positions, normals, uvs and indices as raw bits.
+    pub fn canonical_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(16 + self.positions.len() * 32 + self.indices.len() * 4);
+        for count in [self.positions.len(), self.indices.len()] {
+            out.extend_from_slice(&(count as u64).to_le_bytes());
+        }
+        for p in self.positions.iter().chain(&self.normals) {
+            for c in p.to_array() {
+                out.extend_from_slice(&c.to_bits().to_le_bytes());
+            }
+        }
+        for uv in &self.uvs {
+            for c in uv.to_array() {
+                out.extend_from_slice(&c.to_bits().to_le_bytes());
+            }
+        }
+        for i in &self.indices {
+            out.extend_from_slice(&i.to_le_bytes());
+        }
+        out
+    }
+
+    /// SHA-256 of [`Mesh::canonical_bytes`], as lowercase hex.
+    pub fn digest_hex(&self) -> String {
+        hex(&Sha256::digest(self.canonical_bytes()))
+    }
+
+    /// Smooth vertex normals from the triangles (area weighted); isolated vertices get +y.
+    pub fn recompute_normals(&mut self) {
+        let mut acc = vec![Vec3::ZERO; self.positions.len()];
+        for tri in self.indices.chunks_exact(3) {
+            let [a, b, c] = [tri[0], tri[1], tri[2]].map(|i| i as usize);
+            let face = (self.positions[b] - self.positions[a]).cross(self.positions[c] - self.positions[a]);
+            for v in [a, b, c] {
+                acc[v] += face;
+            }
+        }
+        self.normals = acc
+            .into_iter()
+            .map(|n| if n.length_squared() > 1e-30 { n.normalize() } else { Vec3::Y })
+            .collect();
+    }
+}
+
+/// Lowercase hex of bytes.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Offset of cross-section parameter `u ∈ [-1, 1]` from the axis, in the frame's (r, n) coordinates,
+/// and the derivative of that offset with respect to `u`.
+fn cross_section(u: f32, half_width: f32, curvature: f32) -> (Vec2, Vec2) {
+    let rise = curvature * half_width;
+    (
+        Vec2::new(half_width * u, rise * u * u),
+        Vec2::new(half_width, 2.0 * rise * u),
+    )
+}
+
+/// The U-shaped mesh of one strip with `n_cross ≥ 2` vertices across each of its [`N_SAMPLES`] rows.
+pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
+    if !(2..=64).contains(&n_cross) {
+        return Err(CoreError::InvalidParameter {
+            name: "n_cross",
+            value: n_cross.to_string(),
+            reason: "a strip cross-section needs 2 to 64 vertices",
+        });
+    }
+    let mut mesh = Mesh {
+        positions: Vec::with_capacity(N_SAMPLES * n_cross),
+        normals: Vec::with_capacity(N_SAMPLES * n_cross),
+        uvs: Vec::with_capacity(N_SAMPLES * n_cross),
+        indices: Vec::with_capacity((N_SAMPLES - 1) * (n_cross - 1) * 6),
+    };
+    for i in 0..N_SAMPLES {
+        let frame = strip.frames[i];
+        let half_width = strip.widths[i] * 0.5;
+        let v = i as f32 / (N_SAMPLES - 1) as f32;
+        for j in 0..n_cross {
+            let s = j as f32 / (n_cross - 1) as f32;
+            let u = 2.0 * s - 1.0;
+            let (offset, derivative) = cross_section(u, half_width, strip.curvature);
+            mesh.positions
+                .push(strip.points[i] + frame.r * offset.x + frame.n * offset.y);
+            let across = frame.r * derivative.x + frame.n * derivative.y;
+            let normal = frame.d.cross(across);
+            mesh.normals.push(if normal.length_squared() > 1e-20 {
+                normal.normalize()
+            } else {
+                frame.n
+            });
+            mesh.uvs.push(Vec2::new(s, v));
+        }
+    }
+    let row = n_cross as u32;
+    for i in 0..(N_SAMPLES as u32 - 1) {
+        for j in 0..row - 1 {
+            let a = i * row + j;
+            let b = a + 1;
+            let c = a + row;
+            let d = c + 1;
+            // Counter-clockwise seen from +n: r runs with j, d with i, and d × r = n.
+            mesh.indices.extend_from_slice(&[a, c, b, b, c, d]);
+        }
+    }
+    Ok(mesh)
+}
+
+/// One mesh for many strips, in order.
+pub fn mesh_strips<'a>(strips: impl IntoIterator<Item = &'a Strip>, n_cross: usize) -> Result<Mesh> {
+    let mut mesh = Mesh::default();
+    for strip in strips {
+        mesh.append(&mesh_strip(strip, n_cross)?);
+    }
+    Ok(mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::strip::StripStyle;
+
+    fn strip() -> Strip {
+        let pts: Vec<Vec3> = (0..50)
+            .map(|i| Vec3::new(0.0, -(i as f32) * 0.05, libm::sinf(i as f32 * 0.1) * 0.2))
+            .collect();
+        Strip::from_polyline(&pts, StripStyle::default(), Vec3::Z).expect("valid")
+    }
+
+    #[test]
+    fn u_shaped_mesh_has_expected_topology_and_uvs() {
+        let s = strip();
+        for n_cross in [2usize, 3, 5, 8] {
+            let m = mesh_strip(&s, n_cross).expect("mesh");
+            assert_eq!(m.positions.len(), N_SAMPLES * n_cross);
+            assert_eq!(m.n_triangles(), (N_SAMPLES - 1) * (n_cross - 1) * 2);
+            assert!(m.indices.iter().all(|&i| (i as usize) < m.positions.len()));
+            assert_eq!(m.uvs[0].y, 0.0, "v starts at the root");
+            assert_eq!(m.uvs[m.uvs.len() - 1].y, 1.0, "v ends at the tip");
+            for n in &m.normals {
+                assert!((n.length() - 1.0).abs() < 1e-5);
+            }
+            // The centre of a cross-section lies on the axis; with an odd count it is a vertex.
+            if n_cross % 2 == 1 {
+                let mid = m.positions[n_cross / 2];
+                assert!(mid.distance(s.points[0]) < 1e-6);
+            }
+            // Edges rise along n by curvature * half width.
+            let edge = m.positions[0];
+            let rise = (edge - s.points[0]).dot(s.frames[0].n);
+            assert!((rise - s.curvature * s.widths[0] * 0.5).abs() < 1e-5);
+            // Triangles face the side of the strip normal.
+            for tri in m.indices.chunks_exact(3) {
+                let [a, b, c] = [tri[0], tri[1], tri[2]].map(|i| m.positions[i as usize]);
+                let face = (b - a).cross(c - a);
+                let vn = m.normals[tri[0] as usize];
+                assert!(face.dot(vn) > 0.0);
+            }
+        }
+        assert!(mesh_strip(&s, 1).is_err());
+    }
+
+    #[test]
+    fn digest_changes_with_geometry() {
+        let s = strip();
+        let a = mesh_strip(&s, 3).expect("mesh");
+        let mut b = a.clone();
+        assert_eq!(a.digest_hex(), b.digest_hex());
+        b.positions[7].x += 1e-6;
+        assert_ne!(a.digest_hex(), b.digest_hex());
+    }
+}

@@ -1,0 +1,429 @@
+//! Strips: the paper's medial-axis representation. A strip is [`N_SAMPLES`] samples evenly spaced by
+//! arc length along its medial axis, each with a position, a local frame (d, r, n), and a width; the
+//! strip has one cross curvature that bends its cross-section into a U.
+//!
+//! Frames are Bishop (rotation-minimising) frames, built by parallel transport along the axis with the
+//! double-reflection method of Wang et al. (2008), which needs no trigonometry and so stays bit-exact.
+
+use crate::error::{CoreError, Result};
+use glam::Vec3;
+
+/// Samples per strip, as in the paper.
+pub const N_SAMPLES: usize = 30;
+/// Most points accepted in one input polyline (a stroke of a few seconds at VR rates has ~1,000).
+pub const MAX_POLYLINE_POINTS: usize = 100_000;
+/// Shortest accepted polyline, in head units (decimetres for the default head): 0.1 mm.
+pub const MIN_POLYLINE_LENGTH: f32 = 1e-3;
+/// Coordinates farther than this from the origin are rejected as garbage.
+pub const MAX_COORDINATE: f32 = 1.0e4;
+
+/// The medial axis of a strip: its sample positions, root first.
+pub type Axis = [Vec3; N_SAMPLES];
+
+/// A local coordinate frame at a sample: `d` along the axis (towards the tip), `r` across the strip,
+/// `n` the strip's normal (away from the head). Right-handed: `d × r = n`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frame {
+    /// Tangent of the medial axis.
+    pub d: Vec3,
+    /// Direction across the strip (its width runs along it).
+    pub r: Vec3,
+    /// Normal of the strip surface.
+    pub n: Vec3,
+}
+
+impl Frame {
+    /// Largest deviation of `(d, r, n)` from an orthonormal right-handed basis.
+    pub fn orthonormality_error(&self) -> f32 {
+        let e = [
+            (self.d.length() - 1.0).abs(),
+            (self.r.length() - 1.0).abs(),
+            (self.n.length() - 1.0).abs(),
+            self.d.dot(self.r).abs(),
+            self.d.dot(self.n).abs(),
+            self.r.dot(self.n).abs(),
+            (self.d.cross(self.r) - self.n).length(),
+        ];
+        e.into_iter().fold(0.0, f32::max)
+    }
+}
+
+/// A hair strip: samples, frames, widths and the cross curvature of its U shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Strip {
+    /// Sample positions along the medial axis, root first, evenly spaced by arc length.
+    pub points: Axis,
+    /// One frame per sample.
+    pub frames: [Frame; N_SAMPLES],
+    /// Full width of the strip at each sample.
+    pub widths: [f32; N_SAMPLES],
+    /// Cross curvature: 0 is a flat card; 1 raises the edges by half the width (a deep U).
+    pub curvature: f32,
+}
+
+/// Width profile and cross curvature of a strip, the parts that are not geometry of the axis.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StripStyle {
+    /// Width at the root.
+    pub width_root: f32,
+    /// Width at the tip.
+    pub width_tip: f32,
+    /// Cross curvature (see [`Strip::curvature`]).
+    pub curvature: f32,
+}
+
+impl StripStyle {
+    /// Per-sample widths, linear from root to tip.
+    pub fn widths(&self) -> [f32; N_SAMPLES] {
+        std::array::from_fn(|i| {
+            let t = i as f32 / (N_SAMPLES - 1) as f32;
+            self.width_root + (self.width_tip - self.width_root) * t
+        })
+    }
+}
+
+impl Default for StripStyle {
+    fn default() -> Self {
+        Self {
+            width_root: 0.16,
+            width_tip: 0.08,
+            curvature: 0.25,
+        }
+    }
+}
+
+/// Checks that a polyline is usable as a strip: 2 to [`MAX_POLYLINE_POINTS`] points, all finite and
+/// within [`MAX_COORDINATE`], and a total length of at least [`MIN_POLYLINE_LENGTH`].
+pub fn validate_polyline(points: &[Vec3]) -> Result<()> {
+    if points.len() < 2 || points.len() > MAX_POLYLINE_POINTS {
+        return Err(CoreError::PolylineSize {
+            n_points: points.len(),
+            min: 2,
+            max: MAX_POLYLINE_POINTS,
+        });
+    }
+    for (index, p) in points.iter().enumerate() {
+        if !p.is_finite() {
+            return Err(CoreError::NonFinite {
+                index,
+                x: p.x,
+                y: p.y,
+                z: p.z,
+            });
+        }
+        let magnitude = p.length();
+        if magnitude > MAX_COORDINATE {
+            return Err(CoreError::OutOfRange {
+                index,
+                magnitude,
+                limit: MAX_COORDINATE,
+            });
+        }
+    }
+    let length = polyline_length(points);
+    if length < MIN_POLYLINE_LENGTH {
+        return Err(CoreError::Degenerate {
+            length,
+            min_length: MIN_POLYLINE_LENGTH,
+        });
+    }
+    Ok(())
+}
+
+/// Arc length of a polyline (f64 accumulation, so long inputs do not drift).
+pub fn polyline_length(points: &[Vec3]) -> f32 {
+    points
+        .windows(2)
+        .map(|w| f64::from(w[0].distance(w[1])))
+        .sum::<f64>() as f32
+}
+
+/// Resamples a validated polyline to `n_out ≥ 2` points evenly spaced by arc length. The first and
+/// last points are kept exactly; zero-length segments are skipped.
+pub fn resample_polyline(points: &[Vec3], n_out: usize) -> Result<Vec<Vec3>> {
+    validate_polyline(points)?;
+    if n_out < 2 {
+        return Err(CoreError::InvalidParameter {
+            name: "n_out",
+            value: n_out.to_string(),
+            reason: "at least 2 output points are needed",
+        });
+    }
+    let mut cumulative = Vec::with_capacity(points.len());
+    let mut total = 0.0f64;
+    cumulative.push(0.0f64);
+    for w in points.windows(2) {
+        total += f64::from(w[0].distance(w[1]));
+        cumulative.push(total);
+    }
+    let mut out = Vec::with_capacity(n_out);
+    out.push(points[0]);
+    let mut seg = 0usize;
+    for k in 1..n_out - 1 {
+        let target = total * k as f64 / (n_out - 1) as f64;
+        while seg + 1 < points.len() - 1 && cumulative[seg + 1] < target {
+            seg += 1;
+        }
+        let (s0, s1) = (cumulative[seg], cumulative[seg + 1]);
+        let t = if s1 > s0 {
+            ((target - s0) / (s1 - s0)) as f32
+        } else {
+            0.0
+        };
+        out.push(points[seg].lerp(points[seg + 1], t.clamp(0.0, 1.0)));
+    }
+    out.push(points[points.len() - 1]);
+    Ok(out)
+}
+
+/// Resamples a polyline to a strip axis of [`N_SAMPLES`] evenly spaced points.
+pub fn resample_axis(points: &[Vec3]) -> Result<Axis> {
+    let v = resample_polyline(points, N_SAMPLES)?;
+    let mut axis = [Vec3::ZERO; N_SAMPLES];
+    axis.copy_from_slice(&v);
+    Ok(axis)
+}
+
+/// Arc length of an axis.
+pub fn axis_length(axis: &Axis) -> f32 {
+    let mut sum = 0.0f32;
+    for i in 1..N_SAMPLES {
+        sum += axis[i].distance(axis[i - 1]);
+    }
+    sum
+}
+
+/// Unit tangents of an axis: one-sided differences at the ends, central differences inside.
+pub fn axis_tangents(points: &[Vec3]) -> Vec<Vec3> {
+    let n = points.len();
+    (0..n)
+        .map(|i| {
+            let a = points[i.saturating_sub(1)];
+            let b = points[(i + 1).min(n - 1)];
+            let t = (b - a).normalize_or_zero();
+            if t == Vec3::ZERO { Vec3::Y } else { t }
+        })
+        .collect()
+}
+
+/// Any unit vector perpendicular to `v` (`v` unit).
+pub fn any_perpendicular(v: Vec3) -> Vec3 {
+    let helper = if v.x.abs() < 0.9 { Vec3::X } else { Vec3::Y };
+    v.cross(helper).normalize()
+}
+
+/// Bishop frames along `points` by parallel transport (double reflection). The root frame's normal is
+/// `normal_hint` made perpendicular to the root tangent (any perpendicular if the hint is parallel).
+pub fn bishop_frames(points: &[Vec3], normal_hint: Vec3) -> Vec<Frame> {
+    let tangents = axis_tangents(points);
+    let mut frames = Vec::with_capacity(points.len());
+    let d0 = tangents[0];
+    let mut n0 = normal_hint - d0 * normal_hint.dot(d0);
+    n0 = if n0.length_squared() > 1e-12 {
+        n0.normalize()
+    } else {
+        any_perpendicular(d0)
+    };
+    frames.push(orthonormal_frame(d0, n0));
+    for i in 1..points.len() {
+        let prev = frames[i - 1];
+        let v1 = points[i] - points[i - 1];
+        let c1 = v1.dot(v1);
+        let (n_l, t_l) = if c1 > 1e-20 {
+            (
+                prev.n - v1 * (2.0 / c1) * v1.dot(prev.n),
+                prev.d - v1 * (2.0 / c1) * v1.dot(prev.d),
+            )
+        } else {
+            (prev.n, prev.d)
+        };
+        let ti = tangents[i];
+        let v2 = ti - t_l;
+        let c2 = v2.dot(v2);
+        let ni = if c2 > 1e-20 {
+            n_l - v2 * (2.0 / c2) * v2.dot(n_l)
+        } else {
+            n_l
+        };
+        frames.push(orthonormal_frame(ti, ni));
+    }
+    frames
+}
+
+/// Re-orthonormalises a frame from a tangent and an approximate normal (Gram–Schmidt).
+fn orthonormal_frame(d: Vec3, n_approx: Vec3) -> Frame {
+    let mut n = n_approx - d * n_approx.dot(d);
+    n = if n.length_squared() > 1e-12 {
+        n.normalize()
+    } else {
+        any_perpendicular(d)
+    };
+    let r = n.cross(d);
+    Frame { d, r, n }
+}
+
+impl Strip {
+    /// A strip from an axis and its style, with Bishop frames whose root normal follows `normal_hint`.
+    pub fn from_axis(points: Axis, style: StripStyle, normal_hint: Vec3) -> Self {
+        let frames_vec = bishop_frames(&points, normal_hint);
+        let mut frames = [frames_vec[0]; N_SAMPLES];
+        frames.copy_from_slice(&frames_vec);
+        Self {
+            points,
+            frames,
+            widths: style.widths(),
+            curvature: style.curvature,
+        }
+    }
+
+    /// A strip from any input polyline: validated, resampled to [`N_SAMPLES`], framed.
+    pub fn from_polyline(points: &[Vec3], style: StripStyle, normal_hint: Vec3) -> Result<Self> {
+        if !normal_hint.is_finite() {
+            return Err(CoreError::InvalidParameter {
+                name: "normal_hint",
+                value: format!("{normal_hint:?}"),
+                reason: "must be finite",
+            });
+        }
+        validate_style(&style)?;
+        let axis = resample_axis(points)?;
+        Ok(Self::from_axis(axis, style, normal_hint))
+    }
+
+    /// Arc length of the medial axis.
+    pub fn length(&self) -> f32 {
+        axis_length(&self.points)
+    }
+
+    /// The root sample.
+    pub fn root(&self) -> Vec3 {
+        self.points[0]
+    }
+}
+
+/// Rejects widths and curvatures that are not finite or out of range.
+pub fn validate_style(style: &StripStyle) -> Result<()> {
+    for (name, value, max) in [
+        ("width_root", style.width_root, 10.0),
+        ("width_tip", style.width_tip, 10.0),
+        ("curvature", style.curvature, 1.0),
+    ] {
+        if !value.is_finite() || !(0.0..=max).contains(&value) {
+            return Err(CoreError::InvalidParameter {
+                name,
+                value: value.to_string(),
+                reason: "must be finite and within its range (widths 0..=10, curvature 0..=1)",
+            });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    fn wiggly(n: usize, seed: u64) -> Vec<Vec3> {
+        let mut rng = SplitMix64::new(seed);
+        let mut t = 0.0f32;
+        (0..n)
+            .map(|_| {
+                // Uneven speed: steps between 0.001 and 0.05.
+                t += rng.range(0.001, 0.05);
+                Vec3::new(libm::sinf(t * 3.0), t, libm::cosf(t * 2.0) * 0.5)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn resampling_keeps_endpoints_and_even_spacing() {
+        for (n, seed) in [(2usize, 1u64), (3, 2), (57, 3), (1000, 4), (100_000, 5)] {
+            let pts = if n == 2 {
+                vec![Vec3::ZERO, Vec3::new(1.0, 2.0, 3.0)]
+            } else {
+                wiggly(n, seed)
+            };
+            let axis = resample_axis(&pts).expect("valid polyline");
+            assert_eq!(axis[0], pts[0]);
+            assert_eq!(axis[N_SAMPLES - 1], pts[n - 1]);
+            let spacings: Vec<f32> = axis.windows(2).map(|w| w[0].distance(w[1])).collect();
+            let mean = spacings.iter().sum::<f32>() / spacings.len() as f32;
+            // Chords of a curved polyline are a little shorter than arcs; a dense wiggly input must
+            // still give spacings within 3 % of each other.
+            for s in &spacings {
+                assert!((s - mean).abs() <= 0.03 * mean, "n={n}: spacing {s} vs mean {mean}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_polylines_get_clear_errors() {
+        let nan = [Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 0.0)];
+        let err = resample_axis(&nan).expect_err("nan rejected");
+        assert!(err.to_string().contains("non-finite"), "{err}");
+        let inf = [Vec3::ZERO, Vec3::new(0.0, f32::INFINITY, 0.0)];
+        assert!(matches!(resample_axis(&inf), Err(CoreError::NonFinite { index: 1, .. })));
+        assert!(matches!(
+            resample_axis(&[Vec3::ONE]),
+            Err(CoreError::PolylineSize { n_points: 1, .. })
+        ));
+        assert!(matches!(resample_axis(&[]), Err(CoreError::PolylineSize { .. })));
+        let same = [Vec3::ONE; 5];
+        let err = resample_axis(&same).expect_err("zero length rejected");
+        assert!(err.to_string().contains("degenerate"), "{err}");
+        let giant = vec![Vec3::ZERO; MAX_POLYLINE_POINTS + 1];
+        assert!(matches!(resample_axis(&giant), Err(CoreError::PolylineSize { .. })));
+        let far = [Vec3::ZERO, Vec3::splat(1e6)];
+        assert!(matches!(resample_axis(&far), Err(CoreError::OutOfRange { .. })));
+        let bad_style = StripStyle {
+            width_root: f32::NAN,
+            ..StripStyle::default()
+        };
+        assert!(Strip::from_polyline(&[Vec3::ZERO, Vec3::X], bad_style, Vec3::Z).is_err());
+    }
+
+    #[test]
+    fn duplicate_points_are_tolerated() {
+        let pts = [Vec3::ZERO, Vec3::ZERO, Vec3::X, Vec3::X, Vec3::new(2.0, 0.0, 0.0)];
+        let axis = resample_axis(&pts).expect("valid");
+        assert!((axis_length(&axis) - 2.0).abs() < 1e-5);
+        assert!(axis.iter().all(|p| p.is_finite()));
+    }
+
+    #[test]
+    fn frames_are_orthonormal_with_minimal_twist() {
+        // A helix: Bishop frames rotate about the tangent only as much as the curve's torsion forces.
+        let pts: Vec<Vec3> = (0..400)
+            .map(|i| {
+                let t = i as f32 * 0.02;
+                Vec3::new(libm::cosf(t), t * 0.3, libm::sinf(t))
+            })
+            .collect();
+        let strip = Strip::from_polyline(&pts, StripStyle::default(), Vec3::X).expect("valid");
+        for f in &strip.frames {
+            assert!(f.orthonormality_error() < 1e-4, "{f:?}");
+        }
+        for i in 1..N_SAMPLES {
+            let (a, b) = (strip.frames[i - 1], strip.frames[i]);
+            // Minimal twist: the angular velocity of a rotation-minimising frame has no component along
+            // the tangent, so n changes only by the amount that the tangent turns.
+            let twist = (b.n - a.n).dot(a.r).abs();
+            let turn = (b.d - a.d).length();
+            assert!(twist <= turn * 0.6 + 1e-4, "sample {i}: twist {twist} turn {turn}");
+        }
+        // On a straight line the frame must not rotate at all.
+        let line = Strip::from_polyline(&[Vec3::ZERO, Vec3::Y * 3.0], StripStyle::default(), Vec3::Z)
+            .expect("valid");
+        for f in &line.frames {
+            assert!((f.n - Vec3::Z).length() < 1e-6 && (f.d - Vec3::Y).length() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn root_normal_follows_the_hint() {
+        let s = Strip::from_polyline(&[Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0)], StripStyle::default(), Vec3::new(0.0, 0.3, 1.0))
+            .expect("valid");
+        assert!((s.frames[0].n - Vec3::Z).length() < 1e-5);
+    }
+}
