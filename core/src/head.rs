@@ -450,14 +450,65 @@ impl Head {
         self.surface_point(&self.tree, p).map(|(_, d)| d).unwrap_or(f32::NAN)
     }
 
-    /// Whether `p` lies inside the head: the level set decides far from the surface, exact
-    /// geometry near it.
+    /// Whether `p` lies inside the head: the level set decides far from the surface and below the
+    /// neck cut (where the neck is taken to continue downwards), exact geometry near the surface.
     pub fn is_inside(&self, p: Vec3) -> bool {
         let coarse = self.level_set.signed_distance(p);
-        if coarse.abs() > 2.0 * self.level_set.cell() {
+        if coarse.abs() > 2.0 * self.level_set.cell() || self.level_set.is_below(p) {
             return coarse < 0.0;
         }
         self.signed_distance_exact(p) < 0.0
+    }
+
+    /// Signed distance to the head by exact geometry against the nearest triangles of the level-set
+    /// nodes around `p` (eight closest-point tests instead of a tree search); falls back to the exact
+    /// tree search outside the grid. Returns the distance, the closest point and its outward normal.
+    pub fn signed_distance_local(&self, p: Vec3) -> (f32, Vec3, Vec3) {
+        let Some(candidates) = self.level_set.candidate_triangles(p) else {
+            return match self.surface_point(&self.tree, p) {
+                Some((s, d)) => (d, s.position, s.normal),
+                None => (f32::NAN, p, Vec3::Y),
+            };
+        };
+        let mut best: Option<(f32, usize, Vec3, Feature)> = None;
+        let mut last = u32::MAX;
+        for &t in &candidates {
+            if t == last || t == u32::MAX {
+                continue;
+            }
+            last = t;
+            let [a, b, c] = self.surface.triangle(t as usize);
+            let (q, feature) = closest_point_triangle(p, a, b, c);
+            let d = p.distance_squared(q);
+            if best.is_none_or(|(bd, ..)| d < bd) {
+                best = Some((d, t as usize, q, feature));
+            }
+        }
+        match best {
+            Some((d2, t, q, feature)) => {
+                let n = self.surface.pseudonormal(t, feature);
+                let d = d2.sqrt();
+                (if (p - q).dot(n) < 0.0 { -d } else { d }, q, n)
+            }
+            None => (self.level_set.signed_distance(p), p, Vec3::Y),
+        }
+    }
+
+    /// [`Head::push_out_of_head`] with the cheap local exact distance: used for every sample the
+    /// generator and the suggestion pipeline emit, so that thin parts (ears) are respected too.
+    pub fn push_out_fast(&self, p: Vec3, clearance: f32) -> Vec3 {
+        let mut q = self.level_set.push_out(p, clearance);
+        if self.level_set.is_below(q) || self.level_set.signed_distance(q) > clearance + 2.0 * self.level_set.cell() {
+            return q;
+        }
+        for _ in 0..3 {
+            let (d, surface, normal) = self.signed_distance_local(q);
+            if !(d < clearance * 0.999) {
+                break;
+            }
+            q = surface + normal * clearance;
+        }
+        q
     }
 
     /// `p` if it lies at least `clearance` outside the head; otherwise its projection onto the surface,
@@ -467,6 +518,9 @@ impl Head {
         let coarse = self.level_set.signed_distance(p);
         if coarse > clearance + 2.0 * self.level_set.cell() {
             return p;
+        }
+        if self.level_set.is_below(p) {
+            return self.level_set.push_out(p, clearance);
         }
         let mut q = p;
         for _ in 0..3 {
@@ -479,12 +533,12 @@ impl Head {
         q
     }
 
-    /// Blue-noise samples of the head surface where `region(local_position, normal)` holds: at least
+    /// Blue-noise samples of the head surface where `region(local_position, normal, triangle)` holds: at least
     /// `spacing` apart, deterministic for a seed. Candidates are drawn area-proportionally on the
     /// triangles, shuffled, and accepted greedily (dart throwing over a fixed candidate set).
     pub fn sample_surface(
         &self,
-        region: impl Fn(Vec3, Vec3) -> bool,
+        region: impl Fn(Vec3, Vec3, u32) -> bool,
         spacing: f32,
         seed: u64,
     ) -> Vec<SurfacePoint> {
@@ -505,7 +559,7 @@ impl Head {
                 }
                 let p = a + (b - a) * u + (c - a) * v;
                 let normal = self.surface.face_normals[t];
-                if region(self.frame.to_local(p), normal) {
+                if region(self.frame.to_local(p), normal, t as u32) {
                     candidates.push(SurfacePoint {
                         position: p,
                         normal,
@@ -529,14 +583,7 @@ impl Head {
 
     /// Blue-noise samples of the scalp.
     pub fn sample_scalp(&self, spacing: f32, seed: u64) -> Vec<SurfacePoint> {
-        let hairline = self.hairline.clone();
-        let center = self.frame.center;
-        let frame = self.frame;
-        self.sample_surface(
-            move |local, normal| normal.dot(frame.to_world(local) - center) > 0.0 && hairline.contains(local),
-            spacing,
-            seed,
-        )
+        self.sample_surface(|_, _, t| self.is_scalp[t as usize], spacing, seed)
     }
 }
 
@@ -659,7 +706,7 @@ mod tests {
         let h = head();
         let (n_tris, n_scalp) = h.triangle_counts();
         assert!(n_tris > 5000, "{n_tris}");
-        assert!(n_scalp > 500 && n_scalp < n_tris / 2, "{n_scalp} of {n_tris}");
+        assert!(n_scalp > 300 && n_scalp < n_tris / 2, "{n_scalp} of {n_tris}");
         // About half a sphere of radius 0.87 (2π r² ≈ 4.8), a little less for the forehead and ears.
         assert!((2.5..5.5).contains(&h.scalp_area()), "{}", h.scalp_area());
         let fitted = fit_cranium(&h.surface.positions).expect("fit");

@@ -2,14 +2,13 @@
 //! grid storing, at each node, the signed distance to the head surface (negative inside) and the unit
 //! direction towards the nearest surface point.
 //!
-//! Built in three passes, all linear in the grid size: exact distances in a narrow band around every
-//! triangle (signed with angle-weighted pseudonormals), inside/outside of the remaining nodes by a flood
-//! fill from the grid's outer faces, and nearest points propagated to the remaining nodes by one
-//! forward and one backward raster sweep over the 26-neighbourhood.
+//! Built in passes that are all linear in the grid size: exact distances in a narrow band around every
+//! triangle, then nearest triangles propagated to the remaining nodes by one forward and one backward
+//! raster sweep over the 26-neighbourhood; every node is signed with the angle-weighted pseudonormal
+//! (Bærentzen & Aanæs) of the feature of its nearest triangle that holds its closest point.
 
 use crate::geom::{Feature, closest_point_triangle};
 use glam::Vec3;
-use std::collections::VecDeque;
 
 /// The triangle soup a level set is built from, with the pseudonormals that sign distances.
 pub trait SignedSurface {
@@ -29,14 +28,15 @@ pub struct LevelSet {
     dims: [usize; 3],
     distance: Vec<f32>,
     direction: Vec<Vec3>,
+    nearest_triangle: Vec<u32>,
 }
 
 const UNSET: u32 = u32::MAX;
 
 impl LevelSet {
     /// Builds the level set of `surface` on a grid of spacing `cell` covering its bounds plus `margin`
-    /// on every side but the bottom (−y): a head mesh is open at the neck, and the grid stops there so
-    /// that the flood fill cannot leak through the opening.
+    /// on every side but the bottom (−y): a head mesh is open at the neck, and nothing below it needs
+    /// collision.
     pub fn build(surface: &impl SignedSurface, cell: f32, margin: f32) -> Self {
         let n_tris = surface.n_triangles();
         let mut lo = Vec3::splat(f32::INFINITY);
@@ -88,48 +88,9 @@ impl LevelSet {
             }
         }
 
-        // Pass 2: nodes off the band are outside iff a flood fill from the open faces reaches them.
-        let mut outside = vec![false; n_nodes];
-        let mut queue = VecDeque::new();
-        for k in 0..dims[2] {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    let on_face = i == 0 || i == dims[0] - 1 || j == dims[1] - 1 || k == 0 || k == dims[2] - 1;
-                    let idx = node(i, j, k);
-                    if on_face && owner[idx] == UNSET {
-                        outside[idx] = true;
-                        queue.push_back((i, j, k));
-                    }
-                }
-            }
-        }
-        while let Some((i, j, k)) = queue.pop_front() {
-            let neighbours = [
-                (i.wrapping_sub(1), j, k),
-                (i + 1, j, k),
-                (i, j.wrapping_sub(1), k),
-                (i, j + 1, k),
-                (i, j, k.wrapping_sub(1)),
-                (i, j, k + 1),
-            ];
-            for (a, b, c) in neighbours {
-                if a < dims[0] && b < dims[1] && c < dims[2] {
-                    let idx = node(a, b, c);
-                    if owner[idx] == UNSET && !outside[idx] {
-                        outside[idx] = true;
-                        queue.push_back((a, b, c));
-                    }
-                }
-            }
-        }
-        for idx in 0..n_nodes {
-            if owner[idx] == UNSET {
-                sign[idx] = if outside[idx] { 1.0 } else { -1.0 };
-            }
-        }
-
         // Pass 3: propagate nearest surface points to the nodes off the band.
         let mut has = owner.iter().map(|&o| o != UNSET).collect::<Vec<bool>>();
+        let mut from = owner.clone();
         let offsets: Vec<(isize, isize, isize)> = (-1..=1)
             .flat_map(|dk| (-1..=1).flat_map(move |dj| (-1..=1).map(move |di| (di, dj, dk))))
             .filter(|&(di, dj, dk)| (dk, dj, di) < (0, 0, 0))
@@ -162,11 +123,33 @@ impl LevelSet {
                                 if d < best[idx] {
                                     best[idx] = d;
                                     nearest[idx] = nearest[nidx];
+                                    from[idx] = from[nidx];
                                     has[idx] = true;
                                 }
                             }
                         }
                     }
+                }
+            }
+        }
+
+        // Pass 3b: sign the nodes off the band with the pseudonormal of their nearest triangle. On a
+        // closed surface this is exact for the true nearest point; it also handles a mesh that is open
+        // at the neck, which a flood fill from the grid's faces would leak through.
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let idx = node(i, j, k);
+                    if owner[idx] != UNSET || from[idx] == UNSET {
+                        continue;
+                    }
+                    let t = from[idx] as usize;
+                    let p = position(i, j, k);
+                    let [a, b, c] = surface.triangle(t);
+                    let (q, feature) = closest_point_triangle(p, a, b, c);
+                    best[idx] = best[idx].min(p.distance(q));
+                    nearest[idx] = q;
+                    sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 { -1.0 } else { 1.0 };
                 }
             }
         }
@@ -190,6 +173,7 @@ impl LevelSet {
             dims,
             distance,
             direction,
+            nearest_triangle: from,
         }
     }
 
@@ -203,6 +187,11 @@ impl LevelSet {
         self.dims
     }
 
+    /// Whether `p` lies below the grid's bottom (under the neck cut of a head).
+    pub fn is_below(&self, p: Vec3) -> bool {
+        p.y < self.origin.y
+    }
+
     /// Position of node (0, 0, 0).
     pub fn origin(&self) -> Vec3 {
         self.origin
@@ -210,7 +199,33 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        self.distance.len() * (4 + 12)
+        self.distance.len() * (4 + 12 + 4)
+    }
+
+    /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
+    /// grid. Near the surface the triangle closest to `p` is almost always among them, which makes an
+    /// exact local distance cheap (see `Head::signed_distance_local`).
+    pub fn candidate_triangles(&self, p: Vec3) -> Option<[u32; 8]> {
+        let local = (p - self.origin) * (1.0 / self.cell);
+        if local.min_element() < 0.0 {
+            return None;
+        }
+        let i0 = [local.x as usize, local.y as usize, local.z as usize];
+        if (0..3).any(|a| i0[a] + 1 >= self.dims[a]) {
+            return None;
+        }
+        let nx = self.dims[0];
+        let nxy = self.dims[0] * self.dims[1];
+        let base = i0[0] + nx * i0[1] + nxy * i0[2];
+        let mut out = [UNSET; 8];
+        for (slot, (di, dj, dk)) in [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)]
+            .into_iter()
+            .enumerate()
+        {
+            out[slot] = self.nearest_triangle[base + di + nx * dj + nxy * dk];
+        }
+        out.sort_unstable();
+        Some(out)
     }
 
     fn upper(&self) -> Vec3 {
@@ -231,11 +246,17 @@ impl LevelSet {
         Some((self.distance[idx], self.direction[idx]))
     }
 
-    /// Trilinear signed distance at `p` and its gradient. Outside the grid, the value at the nearest
-    /// grid point plus the distance to the grid.
+    /// Trilinear signed distance at `p` and its gradient. Beside or above the grid, the value at the
+    /// nearest grid point plus the distance to the grid; below it, the bottom layer extruded down.
     pub fn sample(&self, p: Vec3) -> (f32, Vec3) {
         let clamped = p.clamp(self.origin, self.upper());
-        let out = p - clamped;
+        let mut out = p - clamped;
+        // Below the grid (under the neck cut) the head continues as its bottom cross-section, extruded
+        // downwards: the neck and body go on there, and hair must not pass through them.
+        let below = out.y < 0.0;
+        if below {
+            out.y = 0.0;
+        }
         let local = (clamped - self.origin) * (1.0 / self.cell);
         // `local` is non-negative after clamping, so truncation is the floor (and much cheaper than
         // libm's floorf).
@@ -273,7 +294,7 @@ impl LevelSet {
             a + (b - a) * f.z
         };
         let gz = y1 - y0;
-        let gradient = Vec3::new(gx, gy, gz) / self.cell;
+        let gradient = Vec3::new(gx, if below { 0.0 } else { gy }, gz) / self.cell;
         let out_len = out.length();
         if out_len > 0.0 {
             (value + out_len, out / out_len)
@@ -291,16 +312,17 @@ impl LevelSet {
     /// (a few fixed Newton steps, so the cost and the result are deterministic).
     pub fn push_out(&self, p: Vec3, clearance: f32) -> Vec3 {
         let mut q = p;
-        for _ in 0..4 {
+        for _ in 0..8 {
             let (d, g) = self.sample(q);
             if d >= clearance {
                 break;
             }
-            let mut n = g.normalize_or_zero();
-            if n == Vec3::ZERO {
-                n = self.fallback_outward(q, d);
-            }
-            q += n * (clearance - d);
+            let length = g.length();
+            let n = if length > 1e-6 { g / length } else { self.fallback_outward(q, d) };
+            // A Newton step on the distance field; a weak gradient (under the neck cut, where only its
+            // horizontal part counts) asks for a longer step, within reason.
+            let gain = 1.0 / length.clamp(0.25, 1.0);
+            q += n * ((clearance - d) * gain + 1e-4);
         }
         q
     }

@@ -324,14 +324,20 @@ mod tests {
     use super::*;
     use crate::rng::SplitMix64;
 
+    /// A smooth curve sampled at `n` points with very uneven speed.
     fn wiggly(n: usize, seed: u64) -> Vec<Vec3> {
         let mut rng = SplitMix64::new(seed);
-        let mut t = 0.0f32;
-        (0..n)
-            .map(|_| {
-                // Uneven speed: steps between 0.001 and 0.05.
-                t += rng.range(0.001, 0.05);
-                Vec3::new(libm::sinf(t * 3.0), t, libm::cosf(t * 2.0) * 0.5)
+        let mut steps: Vec<f32> = (0..n).map(|_| rng.range(0.001, 0.05)).collect();
+        let mut acc = 0.0;
+        for s in &mut steps {
+            acc += *s;
+            *s = acc;
+        }
+        steps
+            .iter()
+            .map(|&t| {
+                let u = (t - steps[0]) / (acc - steps[0]);
+                Vec3::new(libm::sinf(u * 2.0), u * 2.0, libm::cosf(u * 1.5) * 0.5)
             })
             .collect()
     }
@@ -347,12 +353,17 @@ mod tests {
             let axis = resample_axis(&pts).expect("valid polyline");
             assert_eq!(axis[0], pts[0]);
             assert_eq!(axis[N_SAMPLES - 1], pts[n - 1]);
+            assert!(axis_length(&axis) <= polyline_length(&pts) * (1.0 + 1e-5));
+            if n < 10 {
+                // A coarse bent input: chords across its corners are legitimately shorter.
+                continue;
+            }
             let spacings: Vec<f32> = axis.windows(2).map(|w| w[0].distance(w[1])).collect();
             let mean = spacings.iter().sum::<f32>() / spacings.len() as f32;
-            // Chords of a curved polyline are a little shorter than arcs; a dense wiggly input must
-            // still give spacings within 3 % of each other.
+            // Chords of a curved polyline are a little shorter than arcs; on this smooth curve the
+            // spacings must agree within 1 %.
             for s in &spacings {
-                assert!((s - mean).abs() <= 0.03 * mean, "n={n}: spacing {s} vs mean {mean}");
+                assert!((s - mean).abs() <= 0.01 * mean, "n={n}: spacing {s} vs mean {mean}");
             }
         }
     }

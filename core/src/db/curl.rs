@@ -100,7 +100,7 @@ pub fn apply_curl(head: &Head, axis: &Axis, normal: Vec3, curl: Curl, phase: f32
     }
     let mut out = resample_axis(&fine).unwrap_or(*axis);
     for p in out.iter_mut().skip(1) {
-        *p = head.level_set().push_out(*p, clearance);
+        *p = head.push_out_fast(*p, clearance);
     }
     out
 }

@@ -130,7 +130,7 @@ fn generate_facial(
 ) -> Result<Style> {
     let frame = head.frame();
     let roots = head.sample_surface(
-        |q, n| region(q) && n.dot(frame.to_world(q) - frame.center) > -0.2,
+        |q, n, _| region(q) && n.dot(frame.to_world(q) - frame.center) > -0.2,
         spacing,
         seed ^ 0xFACE,
     );

@@ -170,7 +170,7 @@ impl VariationParams {
         // Alternate longer/shorter and fuller/flatter so that the set spans both sides of the base.
         let sign = if j % 2 == 0 { 1.0 } else { -1.0 };
         Self {
-            length_scale: 1.0 + sign * rng.range(0.08, 0.3),
+            length_scale: 1.0 + sign * rng.range(0.12, 0.3),
             volume: if j % 4 < 2 { rng.range(1.2, 1.9) } else { rng.range(0.45, 0.85) },
             sweep: rng.range(-0.45, 0.45),
             gravity: rng.range(0.7, 1.35),
@@ -371,7 +371,7 @@ fn plan_for(
 pub(crate) fn finish_axis(head: &Head, path: &[Vec3], clearance: f32) -> Result<Axis> {
     let mut axis = resample_axis(path)?;
     for p in axis.iter_mut().skip(1) {
-        *p = head.level_set().push_out(*p, clearance);
+        *p = head.push_out_fast(*p, clearance);
     }
     if axis.iter().any(|p| !p.is_finite()) {
         return Err(CoreError::Head("growth produced a non-finite sample".into()));

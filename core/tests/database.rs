@@ -1,0 +1,197 @@
+//! Properties of the generated hairstyle database on the default head: catalogue coverage, topology
+//! shared by variations, roots on the scalp, nothing inside the head, coverage without bald patches,
+//! clusters, curliness levels, and byte-identical generation for a seed.
+
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, StyleKind};
+use hairbrush_core::head::Head;
+use hairbrush_core::strip::{N_SAMPLES, axis_length};
+use std::sync::OnceLock;
+
+fn world() -> &'static (Head, Database) {
+    static WORLD: OnceLock<(Head, Database)> = OnceLock::new();
+    WORLD.get_or_init(|| {
+        let head = Head::hm08().expect("hm08 loads");
+        let db = Database::generate(&head, DEFAULT_SEED).expect("database generates");
+        (head, db)
+    })
+}
+
+#[test]
+fn catalogue_spans_the_papers_structure() {
+    let (_, db) = world();
+    let count = |k| db.styles.iter().filter(|s| s.kind == k).count();
+    assert!(count(StyleKind::Scalp) >= 30, "{}", count(StyleKind::Scalp));
+    assert!(count(StyleKind::Beard) >= 5);
+    assert!(count(StyleKind::Eyebrow) >= 5);
+    let mut ids: Vec<&str> = db.styles.iter().map(|s| s.id.as_str()).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), db.styles.len(), "style ids are unique");
+    for tag in ["short", "medium", "long", "part-left", "part-right", "part-middle", "part-none", "ponytail-high", "bun", "braid", "bangs", "afro", "curls"] {
+        assert!(db.styles.iter().any(|s| s.tags.iter().any(|t| t == tag)), "no style tagged {tag}");
+    }
+    for s in &db.styles {
+        match s.kind {
+            StyleKind::Scalp => {
+                assert!(s.n_variations() >= 10, "{}", s.id);
+                assert_eq!(s.curliness_levels, 5, "{}", s.id);
+                // Hundreds of strips, most of them outer.
+                assert!((150..=1200).contains(&s.n_strips()), "{}: {} strips", s.id, s.n_strips());
+                assert!(s.n_outer() * 2 > s.n_strips(), "{}", s.id);
+                assert!(s.n_outer() < s.n_strips(), "{} has no inner layer", s.id);
+            }
+            _ => {
+                assert!(s.n_variations() >= 5, "{}", s.id);
+                assert!(s.n_strips() >= 20, "{}: {} strips", s.id, s.n_strips());
+            }
+        }
+        for info in &s.strips {
+            assert!((0.02..=0.5).contains(&info.style.width_root), "{}: width {}", s.id, info.style.width_root);
+        }
+    }
+}
+
+#[test]
+fn variations_share_topology_and_roots() {
+    let (_, db) = world();
+    for s in &db.styles {
+        for (j, model) in s.models.iter().enumerate() {
+            assert_eq!(model.len(), s.n_strips(), "{} model {j}", s.id);
+            for (i, axis) in model.iter().enumerate() {
+                assert_eq!(axis[0], s.strips[i].root, "{} model {j} strip {i}: root moved", s.id);
+                assert!(axis_length(axis) > 0.01, "{} model {j} strip {i} degenerate", s.id);
+            }
+        }
+        // Variations really differ from the base: mean sample displacement of the least different one,
+        // relative to the mean strip length.
+        let moved: f32 = (1..s.models.len())
+            .map(|j| {
+                (0..s.n_strips())
+                    .flat_map(|i| (1..N_SAMPLES).map(move |k| (i, k)))
+                    .map(|(i, k)| s.models[j][i][k].distance(s.models[0][i][k]))
+                    .sum::<f32>()
+                    / (s.n_strips() * (N_SAMPLES - 1)) as f32
+            })
+            .fold(f32::INFINITY, f32::min);
+        let relative = moved / s.mean_length();
+        assert!(relative > 0.02, "{}: a variation is nearly identical to the base ({relative})", s.id);
+    }
+}
+
+#[test]
+fn roots_lie_on_the_scalp_or_face() {
+    let (head, db) = world();
+    // Roots sit `clearance` above the surface; the tolerance covers that lift.
+    let tolerance = 0.02 * head.frame().radius;
+    for s in &db.styles {
+        for info in &s.strips {
+            let surface = match s.kind {
+                StyleKind::Scalp => head.project_to_scalp(info.root),
+                _ => head.project_to_surface(info.root),
+            }
+            .expect("finite root");
+            let d = surface.position.distance(info.root);
+            assert!(d <= tolerance, "{}: root {} is {d} from the {:?} surface", s.id, info.root, s.kind);
+            if s.kind == StyleKind::Scalp {
+                assert!(head.is_scalp_triangle(surface.triangle));
+            }
+        }
+    }
+}
+
+#[test]
+fn no_sample_inside_the_head_in_any_model() {
+    let (head, db) = world();
+    let mut checked = 0usize;
+    for s in &db.styles {
+        for (j, model) in s.models.iter().enumerate() {
+            for (i, axis) in model.iter().enumerate() {
+                for (k, p) in axis.iter().enumerate() {
+                    assert!(!head.is_inside(*p), "{} model {j} strip {i} sample {k} at {p} is inside the head", s.id);
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 1_000_000, "{checked}");
+}
+
+#[test]
+fn curliness_levels_keep_roots_and_stay_outside() {
+    let (head, db) = world();
+    for id in ["scalp-long-middle", "scalp-short-left", "scalp-medium-ponytail", "beard-full"] {
+        let s = db.style(id).expect("style exists");
+        let straight = s.strips(head, 0, Curl::Straight).expect("strips");
+        for level in 1..s.curliness_levels as usize {
+            let curl = Curl::from_index(level).expect("level");
+            let strips = s.strips(head, 0, curl).expect("strips");
+            let mut displacement = 0.0;
+            for (a, b) in strips.iter().zip(&straight) {
+                assert_eq!(a.points[0], b.points[0], "{id} {curl:?}: root moved");
+                for p in &a.points {
+                    assert!(!head.is_inside(*p), "{id} {curl:?}: {p} inside");
+                }
+                displacement += a.points[N_SAMPLES / 2].distance(b.points[N_SAMPLES / 2]);
+            }
+            assert!(displacement / strips.len() as f32 > 0.005, "{id} {curl:?} does not change the shape");
+        }
+        assert!(Curl::from_index(5).is_none());
+        assert!(s.strips(head, s.models.len(), Curl::Straight).is_err());
+    }
+    let brow = db.style("eyebrow-arched").expect("style");
+    assert!(brow.strips(head, 0, Curl::Wavy).is_err(), "eyebrows offer no curls");
+}
+
+#[test]
+fn outer_layer_covers_the_scalp() {
+    let (head, db) = world();
+    // Probe the scalp with blue-noise points and require every style's outer strips (base model) to
+    // pass close over nearly all of them: no bald patches.
+    let probes = head.sample_scalp(0.08 * head.frame().radius, 99);
+    for s in db.styles.iter().filter(|s| s.kind == StyleKind::Scalp) {
+        let samples: Vec<_> = (0..s.n_strips())
+            .filter(|&i| s.strips[i].layer == Layer::Outer)
+            .flat_map(|i| s.models[0][i].iter().copied())
+            .collect();
+        let reach = 0.16 * head.frame().radius;
+        let covered = probes
+            .iter()
+            .filter(|p| samples.iter().any(|q| q.distance(p.position) < reach))
+            .count();
+        let fraction = covered as f32 / probes.len() as f32;
+        assert!(fraction >= 0.97, "{}: only {:.1} % of the scalp is covered", s.id, fraction * 100.0);
+    }
+}
+
+#[test]
+fn clusters_are_five_groups_of_near_outer_strips() {
+    let (_, db) = world();
+    for s in &db.styles {
+        assert_eq!(s.clusters.len(), 5, "{}", s.id);
+        for c in &s.clusters {
+            assert!(!c.is_empty() && c.len() <= 10, "{}", s.id);
+            for &i in c {
+                assert_eq!(s.strips[i as usize].layer, Layer::Outer, "{}", s.id);
+            }
+            let mut sorted = c.clone();
+            sorted.sort();
+            sorted.dedup();
+            assert_eq!(sorted.len(), c.len());
+        }
+        // Seeds are spread out: the first strips of the clusters are distinct.
+        let mut seeds: Vec<u32> = s.clusters.iter().map(|c| c[0]).collect();
+        seeds.sort();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 5, "{}", s.id);
+    }
+}
+
+#[test]
+fn same_seed_gives_byte_identical_databases() {
+    let (head, db) = world();
+    let again = Database::generate(head, DEFAULT_SEED).expect("generates");
+    assert_eq!(db.canonical_bytes(), again.canonical_bytes());
+    assert_eq!(db.digest_hex(), again.digest_hex());
+    let other = Database::generate(head, DEFAULT_SEED + 1).expect("generates");
+    assert_ne!(db.digest_hex(), other.digest_hex());
+}
