@@ -6,6 +6,7 @@ use crate::export::{style_mesh, write_meshes};
 use anyhow::{Context as _, Result};
 use clap::{Parser, Subcommand};
 use hairbrush_core::db::{Curl, DEFAULT_SEED, Database};
+use hairbrush_core::head::Head;
 use serde_json::json;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -92,7 +93,10 @@ pub struct ExportArgs {
 pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Result<()> {
     let cli = Cli::try_parse_from(args).map_err(|e| {
         // Help and version are not errors.
-        if matches!(e.kind(), clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion) {
+        if matches!(
+            e.kind(),
+            clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+        ) {
             let _ = e.print();
             std::process::exit(0);
         }
@@ -135,7 +139,10 @@ fn db_list(seed: u64, as_json: bool) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&style_rows(&world.db))?);
         return Ok(());
     }
-    println!("{:<28} {:<8} {:>6} {:>6} {:>5} {:>5}  name", "id", "kind", "strips", "outer", "vars", "curls");
+    println!(
+        "{:<28} {:<8} {:>6} {:>6} {:>5} {:>5}  name",
+        "id", "kind", "strips", "outer", "vars", "curls"
+    );
     for s in &world.db.styles {
         println!(
             "{:<28} {:<8} {:>6} {:>6} {:>5} {:>5}  {}",
@@ -156,7 +163,11 @@ fn db_info(seed: u64, as_json: bool) -> Result<()> {
     let db = &world.db;
     let n_strips: usize = db.styles.iter().map(|s| s.n_strips()).sum();
     let n_models: usize = db.styles.iter().map(|s| s.models.len()).sum();
-    let samples: usize = db.styles.iter().map(|s| s.n_strips() * s.models.len()).sum();
+    let samples: usize = db
+        .styles
+        .iter()
+        .map(|s| s.n_strips() * s.models.len())
+        .sum();
     let info = json!({
         "seed": seed,
         "generator_version": db.generator_version,
@@ -186,10 +197,18 @@ fn curl_arg(k: usize) -> Result<Curl> {
 
 fn export(args: &ExportArgs) -> Result<()> {
     crate::export::Format::of(&args.out)?;
-    let world = World::load(args.seed)?;
-    let style = world.db.style(&args.style)?;
-    let mesh = style_mesh(&world.head, style, args.variation, curl_arg(args.curl)?)?;
-    let head_mesh = args.with_head.then(|| world.head.mesh());
+    let curl = curl_arg(args.curl)?;
+    if !Database::style_ids().contains(&args.style) {
+        anyhow::bail!(
+            "unknown style {:?}; `hairbrush db list` shows the ids",
+            args.style
+        );
+    }
+    let head = Head::hm08().context("loading the default hm08 head")?;
+    // Only the requested style is generated: identical to the one in the full database.
+    let style = Database::generate_style(&head, args.seed, &args.style)?;
+    let mesh = style_mesh(&head, &style, args.variation, curl)?;
+    let head_mesh = args.with_head.then(|| head.mesh());
     let files = write_meshes(&args.out, &mesh, head_mesh)?;
     for f in files {
         println!("wrote {}", f.display());
@@ -234,8 +253,15 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
     }
     let obj_style = world.db.style("scalp-medium-middle")?;
     let mesh = style_mesh(&world.head, obj_style, 0, Curl::Straight)?;
-    let files = write_meshes(&out.join("scalp-medium-middle.obj"), &mesh, Some(world.head.mesh()))?;
+    let files = write_meshes(
+        &out.join("scalp-medium-middle.obj"),
+        &mesh,
+        Some(world.head.mesh()),
+    )?;
     println!("scalp-medium-middle (obj)        -> {}", files[0].display());
-    println!("demo finished in {:.2} s; open the .glb files in any glTF viewer", t0.elapsed().as_secs_f64());
+    println!(
+        "demo finished in {:.2} s; open the .glb files in any glTF viewer",
+        t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }

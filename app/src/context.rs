@@ -29,7 +29,9 @@ pub struct ThreadRunner {
 impl Default for ThreadRunner {
     fn default() -> Self {
         Self {
-            threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            threads: std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
         }
     }
 }
@@ -41,7 +43,8 @@ impl JobRunner for ThreadRunner {
         job: &(dyn Fn(usize) -> hairbrush_core::Result<Style> + Sync),
     ) -> Vec<hairbrush_core::Result<Style>> {
         let next = AtomicUsize::new(0);
-        let mut slots: Vec<Option<hairbrush_core::Result<Style>>> = (0..n_jobs).map(|_| None).collect();
+        let mut slots: Vec<Option<hairbrush_core::Result<Style>>> =
+            (0..n_jobs).map(|_| None).collect();
         let done: Vec<Vec<(usize, hairbrush_core::Result<Style>)>> = std::thread::scope(|scope| {
             let workers: Vec<_> = (0..self.threads.max(1))
                 .map(|_| {
@@ -58,7 +61,10 @@ impl JobRunner for ThreadRunner {
                     })
                 })
                 .collect();
-            workers.into_iter().map(|w| w.join().unwrap_or_default()).collect()
+            workers
+                .into_iter()
+                .map(|w| w.join().unwrap_or_default())
+                .collect()
         });
         for (k, result) in done.into_iter().flatten() {
             slots[k] = Some(result);
@@ -89,6 +95,11 @@ impl World {
         let db = Database::generate_with(&head, seed, &ThreadRunner::default())
             .context("generating the hairstyle database")?;
         let db_ms = t1.elapsed().as_secs_f64() * 1e3;
-        Ok(Self { head, db, head_ms, db_ms })
+        Ok(Self {
+            head,
+            db,
+            head_ms,
+            db_ms,
+        })
     }
 }

@@ -2,7 +2,9 @@
 
 use anyhow::{Context as _, Result, bail};
 use hairbrush_core::db::{Curl, Style};
-use hairbrush_core::export::{ExportPart, MaterialKind, glb::write_glb, obj::write_obj, texture::default_hair_png};
+use hairbrush_core::export::{
+    ExportPart, MaterialKind, glb::write_glb, obj::write_obj, texture::default_hair_png,
+};
 use hairbrush_core::head::Head;
 use hairbrush_core::mesh::{Mesh, mesh_strips};
 use std::path::{Path, PathBuf};
@@ -22,10 +24,18 @@ pub enum Format {
 impl Format {
     /// The format of a path, by its extension.
     pub fn of(path: &Path) -> Result<Self> {
-        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
             Some("glb") => Ok(Format::Glb),
             Some("obj") => Ok(Format::Obj),
-            _ => bail!("unsupported output {}: use a .glb or .obj file name", path.display()),
+            _ => bail!(
+                "unsupported output {}: use a .glb or .obj file name",
+                path.display()
+            ),
         }
     }
 }
@@ -38,9 +48,17 @@ pub fn style_mesh(head: &Head, style: &Style, variation: usize, curl: Curl) -> R
 
 /// Writes hair (and optionally the head) to `out`; returns the files written.
 pub fn write_meshes(out: &Path, hair: &Mesh, head: Option<&Mesh>) -> Result<Vec<PathBuf>> {
-    let mut parts = vec![ExportPart { name: "hair", mesh: hair, material: MaterialKind::Hair }];
+    let mut parts = vec![ExportPart {
+        name: "hair",
+        mesh: hair,
+        material: MaterialKind::Hair,
+    }];
     if let Some(h) = head {
-        parts.push(ExportPart { name: "head", mesh: h, material: MaterialKind::Skin });
+        parts.push(ExportPart {
+            name: "head",
+            mesh: h,
+            material: MaterialKind::Skin,
+        });
     }
     let png = default_hair_png()?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -56,12 +74,22 @@ pub fn write_meshes(out: &Path, hair: &Mesh, head: Option<&Mesh>) -> Result<Vec<
             let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("hair");
             let mtl_path = out.with_extension("mtl");
             let tex_path = out.with_file_name(format!("{stem}_hair.png"));
-            let mtl_name = mtl_path.file_name().and_then(|s| s.to_str()).unwrap_or("hair.mtl").to_string();
-            let tex_name = tex_path.file_name().and_then(|s| s.to_str()).unwrap_or("hair.png").to_string();
+            let mtl_name = mtl_path
+                .file_name()
+                .and_then(|s| s.to_str())
+                .unwrap_or("hair.mtl")
+                .to_string();
+            let tex_name = tex_path
+                .file_name()
+                .and_then(|s| s.to_str())
+                .unwrap_or("hair.png")
+                .to_string();
             let (obj, mtl) = write_obj(&parts, &mtl_name, &tex_name);
             std::fs::write(out, obj).with_context(|| format!("writing {}", out.display()))?;
-            std::fs::write(&mtl_path, mtl).with_context(|| format!("writing {}", mtl_path.display()))?;
-            std::fs::write(&tex_path, png).with_context(|| format!("writing {}", tex_path.display()))?;
+            std::fs::write(&mtl_path, mtl)
+                .with_context(|| format!("writing {}", mtl_path.display()))?;
+            std::fs::write(&tex_path, png)
+                .with_context(|| format!("writing {}", tex_path.display()))?;
             Ok(vec![out.to_path_buf(), mtl_path, tex_path])
         }
     }

@@ -46,7 +46,11 @@ mod tests {
     #[test]
     fn symmetric_zero_on_self_and_unit_length_factor() {
         let a = line(Vec3::ZERO, Vec3::NEG_Y, 1.0);
-        let b = line(Vec3::new(0.1, 0.0, 0.0), Vec3::new(0.3, -1.0, 0.0).normalize(), 1.0);
+        let b = line(
+            Vec3::new(0.1, 0.0, 0.0),
+            Vec3::new(0.3, -1.0, 0.0).normalize(),
+            1.0,
+        );
         assert_eq!(distance_strip_strip(&a, &a), 0.0);
         assert_eq!(distance_strip_strip(&a, &b), distance_strip_strip(&b, &a));
         assert!((length_factor(1.0, 1.0) - 1.0).abs() < 1e-7);

@@ -28,7 +28,9 @@ pub enum CoreError {
         z: f32,
     },
     /// A coordinate was finite but absurdly far from the head.
-    #[error("point {index} lies {magnitude} units from the origin; coordinates beyond {limit} are rejected")]
+    #[error(
+        "point {index} lies {magnitude} units from the origin; coordinates beyond {limit} are rejected"
+    )]
     OutOfRange {
         /// Index of the offending point.
         index: usize,

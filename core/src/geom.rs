@@ -72,12 +72,24 @@ mod tests {
         let (q, f) = closest_point_triangle(Vec3::new(0.2, 0.2, 1.0), a, b, c);
         assert!(q.distance(Vec3::new(0.2, 0.2, 0.0)) < 1e-6);
         assert_eq!(f, Feature::Face);
-        assert_eq!(closest_point_triangle(Vec3::new(-1.0, -1.0, 0.0), a, b, c).1, Feature::Vertex(0));
-        assert_eq!(closest_point_triangle(Vec3::new(2.0, -0.1, 0.0), a, b, c).1, Feature::Vertex(1));
+        assert_eq!(
+            closest_point_triangle(Vec3::new(-1.0, -1.0, 0.0), a, b, c).1,
+            Feature::Vertex(0)
+        );
+        assert_eq!(
+            closest_point_triangle(Vec3::new(2.0, -0.1, 0.0), a, b, c).1,
+            Feature::Vertex(1)
+        );
         let (q, f) = closest_point_triangle(Vec3::new(0.5, -1.0, 0.0), a, b, c);
         assert!(q.distance(Vec3::new(0.5, 0.0, 0.0)) < 1e-6);
         assert_eq!(f, Feature::Edge(0));
-        assert_eq!(closest_point_triangle(Vec3::new(1.0, 1.0, 0.0), a, b, c).1, Feature::Edge(1));
-        assert_eq!(closest_point_triangle(Vec3::new(-1.0, 0.5, 0.0), a, b, c).1, Feature::Edge(2));
+        assert_eq!(
+            closest_point_triangle(Vec3::new(1.0, 1.0, 0.0), a, b, c).1,
+            Feature::Edge(1)
+        );
+        assert_eq!(
+            closest_point_triangle(Vec3::new(-1.0, 0.5, 0.0), a, b, c).1,
+            Feature::Edge(2)
+        );
     }
 }

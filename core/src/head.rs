@@ -280,20 +280,26 @@ impl Head {
     /// A head from OBJ bytes.
     pub fn from_obj(bytes: &[u8], options: &HeadOptions) -> Result<Self> {
         let obj = ObjMesh::parse(bytes)?;
-        let group = match &options.group {
-            Some(name) => Some(
-                obj.group_index(name)
-                    .ok_or_else(|| CoreError::Head(format!("the obj has no group named {name:?}")))?,
-            ),
-            None => None,
-        };
+        let group =
+            match &options.group {
+                Some(name) => Some(obj.group_index(name).ok_or_else(|| {
+                    CoreError::Head(format!("the obj has no group named {name:?}"))
+                })?),
+                None => None,
+            };
         let mut remap = vec![u32::MAX; obj.positions.len()];
         let mut positions = Vec::new();
         let mut triangles = Vec::new();
-        for face in obj.faces.iter().filter(|f| group.is_none_or(|g| f.group == g)) {
-            let keep = options
-                .min_y
-                .is_none_or(|y| face.corners.iter().all(|c| obj.positions[c.v as usize].y >= y));
+        for face in obj
+            .faces
+            .iter()
+            .filter(|f| group.is_none_or(|g| f.group == g))
+        {
+            let keep = options.min_y.is_none_or(|y| {
+                face.corners
+                    .iter()
+                    .all(|c| obj.positions[c.v as usize].y >= y)
+            });
             if !keep {
                 continue;
             }
@@ -344,7 +350,9 @@ impl Head {
             .map(|t| surface.area(t))
             .sum();
         if scalp_area <= 0.0 {
-            return Err(CoreError::Head("the hairline leaves no scalp on this mesh".into()));
+            return Err(CoreError::Head(
+                "the hairline leaves no scalp on this mesh".into(),
+            ));
         }
         let objects: Vec<TriangleObject> = (0..surface.triangles.len())
             .map(|t| TriangleObject {
@@ -352,7 +360,11 @@ impl Head {
                 corners: surface.triangle(t),
             })
             .collect();
-        let scalp_objects = objects.iter().filter(|o| is_scalp[o.index as usize]).cloned().collect();
+        let scalp_objects = objects
+            .iter()
+            .filter(|o| is_scalp[o.index as usize])
+            .cloned()
+            .collect();
         let level_set = LevelSet::build(
             &surface,
             options.cell_relative * frame.radius,
@@ -400,7 +412,10 @@ impl Head {
 
     /// Number of triangles, and how many of them are scalp.
     pub fn triangle_counts(&self) -> (usize, usize) {
-        (self.surface.triangles.len(), self.is_scalp.iter().filter(|s| **s).count())
+        (
+            self.surface.triangles.len(),
+            self.is_scalp.iter().filter(|s| **s).count(),
+        )
     }
 
     /// Area of the scalp.
@@ -421,9 +436,17 @@ impl Head {
         let [a, b, c] = object.corners;
         let (q, feature) = closest_point_triangle(p, a, b, c);
         let normal = self.surface.pseudonormal(object.index as usize, feature);
-        let normal = if normal == Vec3::ZERO { self.surface.face_normals[object.index as usize] } else { normal };
+        let normal = if normal == Vec3::ZERO {
+            self.surface.face_normals[object.index as usize]
+        } else {
+            normal
+        };
         let distance = p.distance(q);
-        let signed = if (p - q).dot(normal) < 0.0 { -distance } else { distance };
+        let signed = if (p - q).dot(normal) < 0.0 {
+            -distance
+        } else {
+            distance
+        };
         Some((
             SurfacePoint {
                 position: q,
@@ -447,7 +470,9 @@ impl Head {
 
     /// Exact signed distance to the head surface (negative inside); `NaN` for a non-finite `p`.
     pub fn signed_distance_exact(&self, p: Vec3) -> f32 {
-        self.surface_point(&self.tree, p).map(|(_, d)| d).unwrap_or(f32::NAN)
+        self.surface_point(&self.tree, p)
+            .map(|(_, d)| d)
+            .unwrap_or(f32::NAN)
     }
 
     /// Whether `p` lies inside the head: the level set decides far from the surface and below the
@@ -498,12 +523,14 @@ impl Head {
     /// generator and the suggestion pipeline emit, so that thin parts (ears) are respected too.
     pub fn push_out_fast(&self, p: Vec3, clearance: f32) -> Vec3 {
         let mut q = self.level_set.push_out(p, clearance);
-        if self.level_set.is_below(q) || self.level_set.signed_distance(q) > clearance + 2.0 * self.level_set.cell() {
+        if self.level_set.is_below(q)
+            || self.level_set.signed_distance(q) > clearance + 2.0 * self.level_set.cell()
+        {
             return q;
         }
         for _ in 0..3 {
             let (d, surface, normal) = self.signed_distance_local(q);
-            if !(d < clearance * 0.999) {
+            if d.is_nan() || d >= clearance * 0.999 {
                 break;
             }
             q = surface + normal * clearance;
@@ -524,7 +551,9 @@ impl Head {
         }
         let mut q = p;
         for _ in 0..3 {
-            let Some((surface, signed)) = self.surface_point(&self.tree, q) else { return p };
+            let Some((surface, signed)) = self.surface_point(&self.tree, q) else {
+                return p;
+            };
             if signed >= clearance * 0.999 {
                 break;
             }
@@ -617,10 +646,10 @@ impl PointGrid {
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    if let Some(points) = self.cells.get(&(x + dx, y + dy, z + dz)) {
-                        if points.iter().any(|q| q.distance_squared(p) < r2) {
-                            return true;
-                        }
+                    if let Some(points) = self.cells.get(&(x + dx, y + dy, z + dz))
+                        && points.iter().any(|q| q.distance_squared(p) < r2)
+                    {
+                        return true;
                     }
                 }
             }
@@ -634,7 +663,9 @@ impl PointGrid {
 fn fit_cranium(positions: &[Vec3]) -> Result<HeadFrame> {
     let (lo, hi) = positions
         .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p.y), hi.max(p.y)));
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
     let cut = hi - 0.35 * (hi - lo);
     // Normal equations of |p|² = 2 c·p + k, in f64.
     let mut ata = [[0.0f64; 4]; 4];
@@ -652,7 +683,9 @@ fn fit_cranium(positions: &[Vec3]) -> Result<HeadFrame> {
         n += 1;
     }
     if n < 4 {
-        return Err(CoreError::Head("too few vertices to fit the cranium".into()));
+        return Err(CoreError::Head(
+            "too few vertices to fit the cranium".into(),
+        ));
     }
     let x = solve4(ata, atb).ok_or_else(|| CoreError::Head("cranium fit is singular".into()))?;
     let center = Vec3::new(x[0] as f32, x[1] as f32, x[2] as f32);
@@ -677,8 +710,9 @@ fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Option<[f64; 4]> {
         b.swap(col, pivot);
         for row in col + 1..4 {
             let f = a[row][col] / a[col][col];
-            for k in col..4 {
-                a[row][k] -= f * a[col][k];
+            let pivot_row = a[col];
+            for (k, value) in a[row].iter_mut().enumerate().skip(col) {
+                *value -= f * pivot_row[k];
             }
             b[row] -= f * b[col];
         }
@@ -706,12 +740,21 @@ mod tests {
         let h = head();
         let (n_tris, n_scalp) = h.triangle_counts();
         assert!(n_tris > 5000, "{n_tris}");
-        assert!(n_scalp > 300 && n_scalp < n_tris / 2, "{n_scalp} of {n_tris}");
+        assert!(
+            n_scalp > 300 && n_scalp < n_tris / 2,
+            "{n_scalp} of {n_tris}"
+        );
         // About half a sphere of radius 0.87 (2π r² ≈ 4.8), a little less for the forehead and ears.
         assert!((2.5..5.5).contains(&h.scalp_area()), "{}", h.scalp_area());
         let fitted = fit_cranium(&h.surface.positions).expect("fit");
-        assert!(fitted.center.distance(HeadFrame::HM08.center) < 0.15, "{fitted:?}");
-        assert!((fitted.radius - HeadFrame::HM08.radius).abs() < 0.15, "{fitted:?}");
+        assert!(
+            fitted.center.distance(HeadFrame::HM08.center) < 0.15,
+            "{fitted:?}"
+        );
+        assert!(
+            (fitted.radius - HeadFrame::HM08.radius).abs() < 0.15,
+            "{fitted:?}"
+        );
     }
 
     #[test]
@@ -726,14 +769,22 @@ mod tests {
         let mut rng = SplitMix64::new(3);
         let mut worst = 0.0f32;
         for _ in 0..300 {
-            let dir = Vec3::new(rng.range(-1.0, 1.0), rng.range(-0.2, 1.0), rng.range(-1.0, 1.0)).normalize();
+            let dir = Vec3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-0.2, 1.0),
+                rng.range(-1.0, 1.0),
+            )
+            .normalize();
             let surface = h.project_to_surface(c + dir * 2.0).expect("finite");
             let p = surface.position + surface.normal * rng.range(-0.08, 0.08);
             let exact = h.signed_distance_exact(p);
             let grid = h.level_set().signed_distance(p);
             worst = worst.max((exact - grid).abs());
         }
-        assert!(worst < 0.5 * h.level_set().cell() + 0.01, "worst grid error {worst}");
+        assert!(
+            worst < 0.5 * h.level_set().cell() + 0.01,
+            "worst grid error {worst}"
+        );
     }
 
     #[test]
@@ -742,12 +793,20 @@ mod tests {
         let c = h.frame().center;
         let mut rng = SplitMix64::new(9);
         for _ in 0..200 {
-            let dir = Vec3::new(rng.range(-1.0, 1.0), rng.range(0.0, 1.0), rng.range(-1.0, 1.0)).normalize();
+            let dir = Vec3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(0.0, 1.0),
+                rng.range(-1.0, 1.0),
+            )
+            .normalize();
             let inside = c + dir * rng.range(0.1, 0.8);
             let out = h.push_out_of_head(inside, 0.01);
             assert!(h.signed_distance_exact(out) > 0.009, "{inside} -> {out}");
             let grid_out = h.level_set().push_out(inside, 0.03);
-            assert!(h.signed_distance_exact(grid_out) > 0.0, "{inside} -> {grid_out}");
+            assert!(
+                h.signed_distance_exact(grid_out) > 0.0,
+                "{inside} -> {grid_out}"
+            );
             let s = h.project_to_scalp(c + dir * 3.0).expect("finite");
             assert!(h.is_scalp_triangle(s.triangle));
             assert!((s.normal.length() - 1.0).abs() < 1e-4);
@@ -774,7 +833,13 @@ mod tests {
 
     #[test]
     fn bad_heads_are_rejected() {
-        assert!(Head::from_obj(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", &HeadOptions::default()).is_err());
+        assert!(
+            Head::from_obj(
+                b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+                &HeadOptions::default()
+            )
+            .is_err()
+        );
         let opts = HeadOptions {
             group: Some("nope".into()),
             ..HeadOptions::default()

@@ -67,7 +67,8 @@ impl LevelSet {
             let thi = a.max(b).max(c) + Vec3::splat(band);
             let range = |axis: usize| {
                 let from = ((tlo[axis] - origin[axis]) / cell).floor().max(0.0) as usize;
-                let to = (((thi[axis] - origin[axis]) / cell).ceil().max(0.0) as usize).min(dims[axis] - 1);
+                let to = (((thi[axis] - origin[axis]) / cell).ceil().max(0.0) as usize)
+                    .min(dims[axis] - 1);
                 from..=to
             };
             for k in range(2) {
@@ -81,7 +82,11 @@ impl LevelSet {
                             best[idx] = d;
                             nearest[idx] = q;
                             owner[idx] = t as u32;
-                            sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 { -1.0 } else { 1.0 };
+                            sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 {
+                                -1.0
+                            } else {
+                                1.0
+                            };
                         }
                     }
                 }
@@ -109,7 +114,11 @@ impl LevelSet {
                         }
                         let p = position(i, j, k);
                         for &(di, dj, dk) in &offsets {
-                            let (a, b, c) = (i as isize + sgn * di, j as isize + sgn * dj, k as isize + sgn * dk);
+                            let (a, b, c) = (
+                                i as isize + sgn * di,
+                                j as isize + sgn * dj,
+                                k as isize + sgn * dk,
+                            );
                             if a < 0 || b < 0 || c < 0 {
                                 continue;
                             }
@@ -149,7 +158,11 @@ impl LevelSet {
                     let (q, feature) = closest_point_triangle(p, a, b, c);
                     best[idx] = best[idx].min(p.distance(q));
                     nearest[idx] = q;
-                    sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 { -1.0 } else { 1.0 };
+                    sign[idx] = if (p - q).dot(surface.pseudonormal(t, feature)) < 0.0 {
+                        -1.0
+                    } else {
+                        1.0
+                    };
                 }
             }
         }
@@ -160,10 +173,18 @@ impl LevelSet {
             for j in 0..dims[1] {
                 for i in 0..dims[0] {
                     let idx = node(i, j, k);
-                    let d = if best[idx].is_finite() { best[idx] } else { margin };
+                    let d = if best[idx].is_finite() {
+                        best[idx]
+                    } else {
+                        margin
+                    };
                     distance.push(sign[idx] * d);
                     let to_surface = nearest[idx] - position(i, j, k);
-                    direction.push(if has[idx] { to_surface.normalize_or_zero() } else { Vec3::ZERO });
+                    direction.push(if has[idx] {
+                        to_surface.normalize_or_zero()
+                    } else {
+                        Vec3::ZERO
+                    });
                 }
             }
         }
@@ -218,9 +239,18 @@ impl LevelSet {
         let nxy = self.dims[0] * self.dims[1];
         let base = i0[0] + nx * i0[1] + nxy * i0[2];
         let mut out = [UNSET; 8];
-        for (slot, (di, dj, dk)) in [(0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1, 0), (0, 0, 1), (1, 0, 1), (0, 1, 1), (1, 1, 1)]
-            .into_iter()
-            .enumerate()
+        for (slot, (di, dj, dk)) in [
+            (0, 0, 0),
+            (1, 0, 0),
+            (0, 1, 0),
+            (1, 1, 0),
+            (0, 0, 1),
+            (1, 0, 1),
+            (0, 1, 1),
+            (1, 1, 1),
+        ]
+        .into_iter()
+        .enumerate()
         {
             out[slot] = self.nearest_triangle[base + di + nx * dj + nxy * dk];
         }
@@ -318,7 +348,11 @@ impl LevelSet {
                 break;
             }
             let length = g.length();
-            let n = if length > 1e-6 { g / length } else { self.fallback_outward(q, d) };
+            let n = if length > 1e-6 {
+                g / length
+            } else {
+                self.fallback_outward(q, d)
+            };
             // A Newton step on the distance field; a weak gradient (under the neck cut, where only its
             // horizontal part counts) asks for a longer step, within reason.
             let gain = 1.0 / length.clamp(0.25, 1.0);

@@ -79,14 +79,21 @@ impl Mesh {
         let mut acc = vec![Vec3::ZERO; self.positions.len()];
         for tri in self.indices.chunks_exact(3) {
             let [a, b, c] = [tri[0], tri[1], tri[2]].map(|i| i as usize);
-            let face = (self.positions[b] - self.positions[a]).cross(self.positions[c] - self.positions[a]);
+            let face = (self.positions[b] - self.positions[a])
+                .cross(self.positions[c] - self.positions[a]);
             for v in [a, b, c] {
                 acc[v] += face;
             }
         }
         self.normals = acc
             .into_iter()
-            .map(|n| if n.length_squared() > 1e-30 { n.normalize() } else { Vec3::Y })
+            .map(|n| {
+                if n.length_squared() > 1e-30 {
+                    n.normalize()
+                } else {
+                    Vec3::Y
+                }
+            })
             .collect();
     }
 }
@@ -156,7 +163,10 @@ pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
 }
 
 /// One mesh for many strips, in order.
-pub fn mesh_strips<'a>(strips: impl IntoIterator<Item = &'a Strip>, n_cross: usize) -> Result<Mesh> {
+pub fn mesh_strips<'a>(
+    strips: impl IntoIterator<Item = &'a Strip>,
+    n_cross: usize,
+) -> Result<Mesh> {
     let mut mesh = Mesh::default();
     for strip in strips {
         mesh.append(&mesh_strip(strip, n_cross)?);

@@ -50,7 +50,10 @@ impl ObjMesh {
         if bytes.len() > MAX_OBJ_BYTES {
             return Err(CoreError::Obj {
                 line: 0,
-                message: format!("file of {} bytes exceeds the limit of {MAX_OBJ_BYTES}", bytes.len()),
+                message: format!(
+                    "file of {} bytes exceeds the limit of {MAX_OBJ_BYTES}",
+                    bytes.len()
+                ),
             });
         }
         let mut mesh = ObjMesh {
@@ -60,14 +63,20 @@ impl ObjMesh {
         let mut group = 0u32;
         for (line_idx, raw) in bytes.split(|&b| b == b'\n').enumerate() {
             let line_no = line_idx + 1;
-            let err = |message: String| CoreError::Obj { line: line_no, message };
-            let text = std::str::from_utf8(raw).map_err(|_| err("line is not valid UTF-8".into()))?;
+            let err = |message: String| CoreError::Obj {
+                line: line_no,
+                message,
+            };
+            let text =
+                std::str::from_utf8(raw).map_err(|_| err("line is not valid UTF-8".into()))?;
             let text = text.split('#').next().unwrap_or("").trim();
             if text.is_empty() {
                 continue;
             }
             let mut tokens = text.split_ascii_whitespace();
-            let Some(keyword) = tokens.next() else { continue };
+            let Some(keyword) = tokens.next() else {
+                continue;
+            };
             match keyword {
                 "v" => mesh.positions.push(parse_vec3(&mut tokens).map_err(err)?),
                 "vn" => mesh.normals.push(parse_vec3(&mut tokens).map_err(err)?),
@@ -85,7 +94,10 @@ impl ObjMesh {
                         .collect::<std::result::Result<Vec<_>, String>>()
                         .map_err(err)?;
                     if corners.len() < 3 {
-                        return Err(err(format!("face has {} corners; at least 3 are needed", corners.len())));
+                        return Err(err(format!(
+                            "face has {} corners; at least 3 are needed",
+                            corners.len()
+                        )));
                     }
                     mesh.faces.push(Face { corners, group });
                 }
@@ -119,7 +131,11 @@ impl ObjMesh {
     /// Fan-triangulated faces as position-index triples, optionally only those of one group.
     pub fn triangles(&self, group: Option<u32>) -> Vec<[u32; 3]> {
         let mut out = Vec::new();
-        for face in self.faces.iter().filter(|f| group.is_none_or(|g| f.group == g)) {
+        for face in self
+            .faces
+            .iter()
+            .filter(|f| group.is_none_or(|g| f.group == g))
+        {
             let c = &face.corners;
             for k in 1..c.len() - 1 {
                 out.push([c[0].v, c[k].v, c[k + 1].v]);
@@ -138,7 +154,9 @@ fn parse_float(token: Option<&str>, what: &str) -> std::result::Result<f32, Stri
         return Err(format!("{what} coordinate {token:?} is not finite"));
     }
     if value.abs() > MAX_COORDINATE {
-        return Err(format!("{what} coordinate {value} exceeds {MAX_COORDINATE}"));
+        return Err(format!(
+            "{what} coordinate {value} exceeds {MAX_COORDINATE}"
+        ));
     }
     Ok(value)
 }
@@ -160,7 +178,9 @@ fn resolve_index(token: &str, count: usize, what: &str) -> std::result::Result<u
     } else if raw < 0 {
         count as i64 + raw
     } else {
-        return Err(format!("{what} index 0 is invalid (OBJ indices start at 1)"));
+        return Err(format!(
+            "{what} index 0 is invalid (OBJ indices start at 1)"
+        ));
     };
     if resolved < 0 || resolved >= count as i64 {
         return Err(format!("{what} index {raw} is out of range (have {count})"));
@@ -195,7 +215,14 @@ g a\nf 1 2 3\nf 1/1 2/2 3/3\ng b\nf 1//1 2//1 3//1 4//1\nf -4/-3/-1 -3/-2/-1 -2/
         assert_eq!(m.faces.len(), 4);
         assert_eq!(m.groups, vec!["", "a", "b"]);
         assert_eq!(m.triangles(m.group_index("b")).len(), 3);
-        assert_eq!(m.faces[3].corners[0], Corner { v: 0, vt: Some(0), vn: Some(0) });
+        assert_eq!(
+            m.faces[3].corners[0],
+            Corner {
+                v: 0,
+                vt: Some(0),
+                vn: Some(0)
+            }
+        );
     }
 
     #[test]

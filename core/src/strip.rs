@@ -363,7 +363,10 @@ mod tests {
             // Chords of a curved polyline are a little shorter than arcs; on this smooth curve the
             // spacings must agree within 1 %.
             for s in &spacings {
-                assert!((s - mean).abs() <= 0.01 * mean, "n={n}: spacing {s} vs mean {mean}");
+                assert!(
+                    (s - mean).abs() <= 0.01 * mean,
+                    "n={n}: spacing {s} vs mean {mean}"
+                );
             }
         }
     }
@@ -374,19 +377,31 @@ mod tests {
         let err = resample_axis(&nan).expect_err("nan rejected");
         assert!(err.to_string().contains("non-finite"), "{err}");
         let inf = [Vec3::ZERO, Vec3::new(0.0, f32::INFINITY, 0.0)];
-        assert!(matches!(resample_axis(&inf), Err(CoreError::NonFinite { index: 1, .. })));
+        assert!(matches!(
+            resample_axis(&inf),
+            Err(CoreError::NonFinite { index: 1, .. })
+        ));
         assert!(matches!(
             resample_axis(&[Vec3::ONE]),
             Err(CoreError::PolylineSize { n_points: 1, .. })
         ));
-        assert!(matches!(resample_axis(&[]), Err(CoreError::PolylineSize { .. })));
+        assert!(matches!(
+            resample_axis(&[]),
+            Err(CoreError::PolylineSize { .. })
+        ));
         let same = [Vec3::ONE; 5];
         let err = resample_axis(&same).expect_err("zero length rejected");
         assert!(err.to_string().contains("degenerate"), "{err}");
         let giant = vec![Vec3::ZERO; MAX_POLYLINE_POINTS + 1];
-        assert!(matches!(resample_axis(&giant), Err(CoreError::PolylineSize { .. })));
+        assert!(matches!(
+            resample_axis(&giant),
+            Err(CoreError::PolylineSize { .. })
+        ));
         let far = [Vec3::ZERO, Vec3::splat(1e6)];
-        assert!(matches!(resample_axis(&far), Err(CoreError::OutOfRange { .. })));
+        assert!(matches!(
+            resample_axis(&far),
+            Err(CoreError::OutOfRange { .. })
+        ));
         let bad_style = StripStyle {
             width_root: f32::NAN,
             ..StripStyle::default()
@@ -396,7 +411,13 @@ mod tests {
 
     #[test]
     fn duplicate_points_are_tolerated() {
-        let pts = [Vec3::ZERO, Vec3::ZERO, Vec3::X, Vec3::X, Vec3::new(2.0, 0.0, 0.0)];
+        let pts = [
+            Vec3::ZERO,
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::X,
+            Vec3::new(2.0, 0.0, 0.0),
+        ];
         let axis = resample_axis(&pts).expect("valid");
         assert!((axis_length(&axis) - 2.0).abs() < 1e-5);
         assert!(axis.iter().all(|p| p.is_finite()));
@@ -421,11 +442,15 @@ mod tests {
             // the tangent, so n changes only by the amount that the tangent turns.
             let twist = (b.n - a.n).dot(a.r).abs();
             let turn = (b.d - a.d).length();
-            assert!(twist <= turn * 0.6 + 1e-4, "sample {i}: twist {twist} turn {turn}");
+            assert!(
+                twist <= turn * 0.6 + 1e-4,
+                "sample {i}: twist {twist} turn {turn}"
+            );
         }
         // On a straight line the frame must not rotate at all.
-        let line = Strip::from_polyline(&[Vec3::ZERO, Vec3::Y * 3.0], StripStyle::default(), Vec3::Z)
-            .expect("valid");
+        let line =
+            Strip::from_polyline(&[Vec3::ZERO, Vec3::Y * 3.0], StripStyle::default(), Vec3::Z)
+                .expect("valid");
         for f in &line.frames {
             assert!((f.n - Vec3::Z).length() < 1e-6 && (f.d - Vec3::Y).length() < 1e-6);
         }
@@ -433,8 +458,12 @@ mod tests {
 
     #[test]
     fn root_normal_follows_the_hint() {
-        let s = Strip::from_polyline(&[Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0)], StripStyle::default(), Vec3::new(0.0, 0.3, 1.0))
-            .expect("valid");
+        let s = Strip::from_polyline(
+            &[Vec3::ZERO, Vec3::new(0.0, -1.0, 0.0)],
+            StripStyle::default(),
+            Vec3::new(0.0, 0.3, 1.0),
+        )
+        .expect("valid");
         assert!((s.frames[0].n - Vec3::Z).length() < 1e-5);
     }
 }

@@ -27,8 +27,25 @@ fn catalogue_spans_the_papers_structure() {
     ids.sort();
     ids.dedup();
     assert_eq!(ids.len(), db.styles.len(), "style ids are unique");
-    for tag in ["short", "medium", "long", "part-left", "part-right", "part-middle", "part-none", "ponytail-high", "bun", "braid", "bangs", "afro", "curls"] {
-        assert!(db.styles.iter().any(|s| s.tags.iter().any(|t| t == tag)), "no style tagged {tag}");
+    for tag in [
+        "short",
+        "medium",
+        "long",
+        "part-left",
+        "part-right",
+        "part-middle",
+        "part-none",
+        "ponytail-high",
+        "bun",
+        "braid",
+        "bangs",
+        "afro",
+        "curls",
+    ] {
+        assert!(
+            db.styles.iter().any(|s| s.tags.iter().any(|t| t == tag)),
+            "no style tagged {tag}"
+        );
     }
     for s in &db.styles {
         match s.kind {
@@ -36,7 +53,12 @@ fn catalogue_spans_the_papers_structure() {
                 assert!(s.n_variations() >= 10, "{}", s.id);
                 assert_eq!(s.curliness_levels, 5, "{}", s.id);
                 // Hundreds of strips, most of them outer.
-                assert!((150..=1200).contains(&s.n_strips()), "{}: {} strips", s.id, s.n_strips());
+                assert!(
+                    (150..=1200).contains(&s.n_strips()),
+                    "{}: {} strips",
+                    s.id,
+                    s.n_strips()
+                );
                 assert!(s.n_outer() * 2 > s.n_strips(), "{}", s.id);
                 assert!(s.n_outer() < s.n_strips(), "{} has no inner layer", s.id);
             }
@@ -46,7 +68,12 @@ fn catalogue_spans_the_papers_structure() {
             }
         }
         for info in &s.strips {
-            assert!((0.02..=0.5).contains(&info.style.width_root), "{}: width {}", s.id, info.style.width_root);
+            assert!(
+                (0.02..=0.5).contains(&info.style.width_root),
+                "{}: width {}",
+                s.id,
+                info.style.width_root
+            );
         }
     }
 }
@@ -58,8 +85,16 @@ fn variations_share_topology_and_roots() {
         for (j, model) in s.models.iter().enumerate() {
             assert_eq!(model.len(), s.n_strips(), "{} model {j}", s.id);
             for (i, axis) in model.iter().enumerate() {
-                assert_eq!(axis[0], s.strips[i].root, "{} model {j} strip {i}: root moved", s.id);
-                assert!(axis_length(axis) > 0.01, "{} model {j} strip {i} degenerate", s.id);
+                assert_eq!(
+                    axis[0], s.strips[i].root,
+                    "{} model {j} strip {i}: root moved",
+                    s.id
+                );
+                assert!(
+                    axis_length(axis) > 0.01,
+                    "{} model {j} strip {i} degenerate",
+                    s.id
+                );
             }
         }
         // Variations really differ from the base: mean sample displacement of the least different one,
@@ -74,7 +109,11 @@ fn variations_share_topology_and_roots() {
             })
             .fold(f32::INFINITY, f32::min);
         let relative = moved / s.mean_length();
-        assert!(relative > 0.02, "{}: a variation is nearly identical to the base ({relative})", s.id);
+        assert!(
+            relative > 0.02,
+            "{}: a variation is nearly identical to the base ({relative})",
+            s.id
+        );
     }
 }
 
@@ -91,7 +130,13 @@ fn roots_lie_on_the_scalp_or_face() {
             }
             .expect("finite root");
             let d = surface.position.distance(info.root);
-            assert!(d <= tolerance, "{}: root {} is {d} from the {:?} surface", s.id, info.root, s.kind);
+            assert!(
+                d <= tolerance,
+                "{}: root {} is {d} from the {:?} surface",
+                s.id,
+                info.root,
+                s.kind
+            );
             if s.kind == StyleKind::Scalp {
                 assert!(head.is_scalp_triangle(surface.triangle));
             }
@@ -107,7 +152,11 @@ fn no_sample_inside_the_head_in_any_model() {
         for (j, model) in s.models.iter().enumerate() {
             for (i, axis) in model.iter().enumerate() {
                 for (k, p) in axis.iter().enumerate() {
-                    assert!(!head.is_inside(*p), "{} model {j} strip {i} sample {k} at {p} is inside the head", s.id);
+                    assert!(
+                        !head.is_inside(*p),
+                        "{} model {j} strip {i} sample {k} at {p} is inside the head",
+                        s.id
+                    );
                     checked += 1;
                 }
             }
@@ -119,7 +168,12 @@ fn no_sample_inside_the_head_in_any_model() {
 #[test]
 fn curliness_levels_keep_roots_and_stay_outside() {
     let (head, db) = world();
-    for id in ["scalp-long-middle", "scalp-short-left", "scalp-medium-ponytail", "beard-full"] {
+    for id in [
+        "scalp-long-middle",
+        "scalp-short-left",
+        "scalp-medium-ponytail",
+        "beard-full",
+    ] {
         let s = db.style(id).expect("style exists");
         let straight = s.strips(head, 0, Curl::Straight).expect("strips");
         for level in 1..s.curliness_levels as usize {
@@ -133,13 +187,19 @@ fn curliness_levels_keep_roots_and_stay_outside() {
                 }
                 displacement += a.points[N_SAMPLES / 2].distance(b.points[N_SAMPLES / 2]);
             }
-            assert!(displacement / strips.len() as f32 > 0.005, "{id} {curl:?} does not change the shape");
+            assert!(
+                displacement / strips.len() as f32 > 0.005,
+                "{id} {curl:?} does not change the shape"
+            );
         }
         assert!(Curl::from_index(5).is_none());
         assert!(s.strips(head, s.models.len(), Curl::Straight).is_err());
     }
     let brow = db.style("eyebrow-arched").expect("style");
-    assert!(brow.strips(head, 0, Curl::Wavy).is_err(), "eyebrows offer no curls");
+    assert!(
+        brow.strips(head, 0, Curl::Wavy).is_err(),
+        "eyebrows offer no curls"
+    );
 }
 
 #[test]
@@ -159,7 +219,12 @@ fn outer_layer_covers_the_scalp() {
             .filter(|p| samples.iter().any(|q| q.distance(p.position) < reach))
             .count();
         let fraction = covered as f32 / probes.len() as f32;
-        assert!(fraction >= 0.97, "{}: only {:.1} % of the scalp is covered", s.id, fraction * 100.0);
+        assert!(
+            fraction >= 0.97,
+            "{}: only {:.1} % of the scalp is covered",
+            s.id,
+            fraction * 100.0
+        );
     }
 }
 
@@ -194,4 +259,18 @@ fn same_seed_gives_byte_identical_databases() {
     assert_eq!(db.digest_hex(), again.digest_hex());
     let other = Database::generate(head, DEFAULT_SEED + 1).expect("generates");
     assert_ne!(db.digest_hex(), other.digest_hex());
+}
+
+#[test]
+fn one_style_alone_equals_its_place_in_the_database() {
+    let (head, db) = world();
+    assert_eq!(
+        Database::style_ids(),
+        db.styles.iter().map(|s| s.id.clone()).collect::<Vec<_>>()
+    );
+    for id in ["scalp-long-braid", "beard-goatee", "eyebrow-thin"] {
+        let alone = Database::generate_style(head, DEFAULT_SEED, id).expect("generates");
+        assert_eq!(&alone, db.style(id).expect("exists"));
+    }
+    assert!(Database::generate_style(head, DEFAULT_SEED, "scalp-nope").is_err());
 }

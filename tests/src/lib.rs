@@ -1,1 +1,6 @@
-//! x
+//! # hairbrush-tests
+//!
+//! End-to-end tests, tidy checks and (later) stored-log fixtures of the workspace. The library holds
+//! shared test support; the tests live in `tests/tests/`.
+
+pub mod gltf;

@@ -8,7 +8,9 @@ use glam::Vec3;
 use std::f32::consts::TAU;
 
 /// The five curliness levels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Curl {
     /// No displacement.
@@ -25,7 +27,13 @@ pub enum Curl {
 
 impl Curl {
     /// All levels, in order.
-    pub const ALL: [Curl; 5] = [Curl::Straight, Curl::Wavy, Curl::Curly, Curl::SpinCurl, Curl::Braided];
+    pub const ALL: [Curl; 5] = [
+        Curl::Straight,
+        Curl::Wavy,
+        Curl::Curly,
+        Curl::SpinCurl,
+        Curl::Braided,
+    ];
 
     /// The level with index `k` (0 = straight).
     pub fn from_index(k: usize) -> Option<Curl> {
@@ -62,7 +70,14 @@ impl Curl {
 
 /// Applies a curl level to an axis. `phase` decorrelates neighbouring strips; `normal` is the root
 /// normal; `clearance` is kept above the head.
-pub fn apply_curl(head: &Head, axis: &Axis, normal: Vec3, curl: Curl, phase: f32, clearance: f32) -> Axis {
+pub fn apply_curl(
+    head: &Head,
+    axis: &Axis,
+    normal: Vec3,
+    curl: Curl,
+    phase: f32,
+    clearance: f32,
+) -> Axis {
     if curl == Curl::Straight {
         return *axis;
     }

@@ -49,12 +49,48 @@ pub struct BeardSpec {
 /// The beard and mustache catalogue.
 pub fn beard_specs() -> Vec<BeardSpec> {
     vec![
-        BeardSpec { id: "full", name: "Full beard", length: 0.42, spacing: 0.062, region: in_full_beard },
-        BeardSpec { id: "long", name: "Long beard", length: 1.15, spacing: 0.066, region: in_full_beard },
-        BeardSpec { id: "stubble", name: "Boxed stubble", length: 0.14, spacing: 0.052, region: in_full_beard },
-        BeardSpec { id: "goatee", name: "Goatee", length: 0.36, spacing: 0.052, region: in_goatee },
-        BeardSpec { id: "mustache", name: "Mustache", length: 0.22, spacing: 0.04, region: in_mustache },
-        BeardSpec { id: "van-dyke", name: "Van Dyke", length: 0.3, spacing: 0.048, region: |q| in_mustache(q) || in_goatee(q) },
+        BeardSpec {
+            id: "full",
+            name: "Full beard",
+            length: 0.42,
+            spacing: 0.062,
+            region: in_full_beard,
+        },
+        BeardSpec {
+            id: "long",
+            name: "Long beard",
+            length: 1.15,
+            spacing: 0.066,
+            region: in_full_beard,
+        },
+        BeardSpec {
+            id: "stubble",
+            name: "Boxed stubble",
+            length: 0.14,
+            spacing: 0.052,
+            region: in_full_beard,
+        },
+        BeardSpec {
+            id: "goatee",
+            name: "Goatee",
+            length: 0.36,
+            spacing: 0.052,
+            region: in_goatee,
+        },
+        BeardSpec {
+            id: "mustache",
+            name: "Mustache",
+            length: 0.22,
+            spacing: 0.04,
+            region: in_mustache,
+        },
+        BeardSpec {
+            id: "van-dyke",
+            name: "Van Dyke",
+            length: 0.3,
+            spacing: 0.048,
+            region: |q| in_mustache(q) || in_goatee(q),
+        },
         BeardSpec {
             id: "chin-strap",
             name: "Chin strap",
@@ -85,12 +121,54 @@ pub struct EyebrowSpec {
 /// The eyebrow catalogue.
 pub fn eyebrow_specs() -> Vec<EyebrowSpec> {
     vec![
-        EyebrowSpec { id: "straight", name: "Straight brows", arch: 0.012, peak: 0.5, thickness: 0.05, length: 0.12 },
-        EyebrowSpec { id: "arched", name: "Arched brows", arch: 0.075, peak: 0.55, thickness: 0.045, length: 0.11 },
-        EyebrowSpec { id: "thick", name: "Thick brows", arch: 0.03, peak: 0.5, thickness: 0.085, length: 0.14 },
-        EyebrowSpec { id: "thin", name: "Thin brows", arch: 0.05, peak: 0.5, thickness: 0.026, length: 0.085 },
-        EyebrowSpec { id: "angled", name: "Angled brows", arch: 0.065, peak: 0.75, thickness: 0.045, length: 0.11 },
-        EyebrowSpec { id: "bushy", name: "Bushy brows", arch: 0.025, peak: 0.45, thickness: 0.09, length: 0.2 },
+        EyebrowSpec {
+            id: "straight",
+            name: "Straight brows",
+            arch: 0.012,
+            peak: 0.5,
+            thickness: 0.05,
+            length: 0.12,
+        },
+        EyebrowSpec {
+            id: "arched",
+            name: "Arched brows",
+            arch: 0.075,
+            peak: 0.55,
+            thickness: 0.045,
+            length: 0.11,
+        },
+        EyebrowSpec {
+            id: "thick",
+            name: "Thick brows",
+            arch: 0.03,
+            peak: 0.5,
+            thickness: 0.085,
+            length: 0.14,
+        },
+        EyebrowSpec {
+            id: "thin",
+            name: "Thin brows",
+            arch: 0.05,
+            peak: 0.5,
+            thickness: 0.026,
+            length: 0.085,
+        },
+        EyebrowSpec {
+            id: "angled",
+            name: "Angled brows",
+            arch: 0.065,
+            peak: 0.75,
+            thickness: 0.045,
+            length: 0.11,
+        },
+        EyebrowSpec {
+            id: "bushy",
+            name: "Bushy brows",
+            arch: 0.025,
+            peak: 0.45,
+            thickness: 0.09,
+            length: 0.2,
+        },
     ]
 }
 
@@ -100,7 +178,11 @@ fn brow_t(q: Vec3) -> f32 {
 }
 
 fn brow_centre(spec: &EyebrowSpec, t: f32) -> f32 {
-    let s = if t <= spec.peak { t / spec.peak.max(1e-3) } else { (1.0 - t) / (1.0 - spec.peak).max(1e-3) };
+    let s = if t <= spec.peak {
+        t / spec.peak.max(1e-3)
+    } else {
+        (1.0 - t) / (1.0 - spec.peak).max(1e-3)
+    };
     let arch = spec.arch * libm::sinf(std::f32::consts::FRAC_PI_2 * s.clamp(0.0, 1.0));
     -0.285 + arch - 0.02 * t
 }
@@ -135,7 +217,9 @@ fn generate_facial(
         seed ^ 0xFACE,
     );
     if roots.is_empty() {
-        return Err(CoreError::Head(format!("style {id}: its region holds no surface on this head")));
+        return Err(CoreError::Head(format!(
+            "style {id}: its region holds no surface on this head"
+        )));
     }
     let mut rng = SplitMix64::new(seed);
     let clearance = 0.008 * frame.radius;

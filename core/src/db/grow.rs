@@ -83,7 +83,11 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
     let n = root.normal;
     let tangent_flow = {
         let t = plan.flow - n * plan.flow.dot(n);
-        if t.length_squared() > 1e-8 { t.normalize() } else { crate::strip::any_perpendicular(n) }
+        if t.length_squared() > 1e-8 {
+            t.normalize()
+        } else {
+            crate::strip::any_perpendicular(n)
+        }
     };
     let mut p = root.position + n * plan.clearance_root;
     let mut v = if plan.stand {
@@ -121,7 +125,8 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
         } else {
             let local = frame.to_local(p);
             let fade = (1.0 - t) * (1.0 - t);
-            let mut dir = v * 1.2 + Vec3::NEG_Y * (plan.gravity * (0.4 + 2.5 * t)) + tangent_flow * fade;
+            let mut dir =
+                v * 1.2 + Vec3::NEG_Y * (plan.gravity * (0.4 + 2.5 * t)) + tangent_flow * fade;
             // Below the ears, hair hangs: damp the horizontal drift so that long hair falls onto the
             // shoulders and back instead of flaring out.
             if local.y < -0.1 {
@@ -181,7 +186,10 @@ fn grow_tail(head: &Head, path: &mut Vec<Vec3>, gather: &Gather, length: f32, pl
             let side = gather.bundle_offset.normalize_or_zero();
             for k in 0..steps {
                 let t = k as f32 / steps as f32;
-                let target = (Vec3::NEG_Y * (plan.gravity * (0.8 + 3.0 * t)) + out * (0.3 * (1.0 - t)) + side * spread).normalize_or_zero();
+                let target = (Vec3::NEG_Y * (plan.gravity * (0.8 + 3.0 * t))
+                    + out * (0.3 * (1.0 - t))
+                    + side * spread)
+                    .normalize_or_zero();
                 v = v.lerp(target, 0.25).normalize_or_zero();
                 let next = level_set.push_out(p + v * h, plan.clearance_root + plan.volume);
                 path.push(next);
@@ -225,7 +233,11 @@ fn grow_tail(head: &Head, path: &mut Vec<Vec3>, gather: &Gather, length: f32, pl
                 let taper = 1.0 - 0.45 * t;
                 let x = amplitude * taper * libm::sinf(omega * s + phase);
                 let z = 0.5 * amplitude * taper * libm::sinf(2.0 * (omega * s + phase));
-                let p = start + down * s + across * x + depth * z + gather.bundle_offset * (taper * 0.5);
+                let p = start
+                    + down * s
+                    + across * x
+                    + depth * z
+                    + gather.bundle_offset * (taper * 0.5);
                 path.push(level_set.push_out(p, plan.clearance_root));
             }
         }

@@ -26,7 +26,9 @@ pub const GENERATOR_VERSION: u32 = 1;
 pub const DEFAULT_SEED: u64 = 2019;
 
 /// What a style covers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum StyleKind {
     /// Hair on the scalp.
@@ -49,7 +51,9 @@ impl StyleKind {
 }
 
 /// Outer strips dominate appearance and are what guides are matched against; inner strips fill in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Layer {
     /// The visible outer layer.
@@ -111,20 +115,32 @@ impl Style {
 
     /// Number of outer-layer strips.
     pub fn n_outer(&self) -> usize {
-        self.strips.iter().filter(|s| s.layer == Layer::Outer).count()
+        self.strips
+            .iter()
+            .filter(|s| s.layer == Layer::Outer)
+            .count()
     }
 
     fn check(&self, variation: usize, curl: Curl) -> Result<()> {
         if variation >= self.models.len() {
             return Err(CoreError::Unknown {
                 what: "variation",
-                value: format!("{variation} (style {} has 0..={})", self.id, self.n_variations()),
+                value: format!(
+                    "{variation} (style {} has 0..={})",
+                    self.id,
+                    self.n_variations()
+                ),
             });
         }
         if curl.index() >= self.curliness_levels as usize {
             return Err(CoreError::Unknown {
                 what: "curl level",
-                value: format!("{} (style {} has 0..{})", curl.index(), self.id, self.curliness_levels),
+                value: format!(
+                    "{} (style {} has 0..{})",
+                    curl.index(),
+                    self.id,
+                    self.curliness_levels
+                ),
             });
         }
         Ok(())
@@ -138,7 +154,14 @@ impl Style {
             value: strip.to_string(),
         })?;
         let base = &self.models[variation][strip];
-        Ok(curl::apply_curl(head, base, info.root_normal, curl, info.curl_phase, info.clearance))
+        Ok(curl::apply_curl(
+            head,
+            base,
+            info.root_normal,
+            curl,
+            info.curl_phase,
+            info.clearance,
+        ))
     }
 
     /// All strips of one model at one curl level, with frames, widths and curvatures.
@@ -147,7 +170,11 @@ impl Style {
         (0..self.strips.len())
             .map(|i| {
                 let axis = self.axis(head, variation, curl, i)?;
-                Ok(Strip::from_axis(axis, self.strips[i].style, self.strips[i].root_normal))
+                Ok(Strip::from_axis(
+                    axis,
+                    self.strips[i].style,
+                    self.strips[i].root_normal,
+                ))
             })
             .collect()
     }
@@ -163,7 +190,11 @@ impl Style {
 /// the application may spread them over threads.
 pub trait JobRunner {
     /// Runs `job(0..n_jobs)` and returns the results indexed by job.
-    fn run(&self, n_jobs: usize, job: &(dyn Fn(usize) -> Result<Style> + Sync)) -> Vec<Result<Style>>;
+    fn run(
+        &self,
+        n_jobs: usize,
+        job: &(dyn Fn(usize) -> Result<Style> + Sync),
+    ) -> Vec<Result<Style>>;
 }
 
 /// Runs jobs in order on the calling thread.
@@ -171,7 +202,11 @@ pub trait JobRunner {
 pub struct Sequential;
 
 impl JobRunner for Sequential {
-    fn run(&self, n_jobs: usize, job: &(dyn Fn(usize) -> Result<Style> + Sync)) -> Vec<Result<Style>> {
+    fn run(
+        &self,
+        n_jobs: usize,
+        job: &(dyn Fn(usize) -> Result<Style> + Sync),
+    ) -> Vec<Result<Style>> {
         (0..n_jobs).map(job).collect()
     }
 }
@@ -197,25 +232,66 @@ impl Database {
     /// in the application). Every style depends only on its own index and the seed, and results are
     /// collected in index order, so the database is identical whatever the runner does.
     pub fn generate_with(head: &Head, seed: u64, runner: &dyn JobRunner) -> Result<Self> {
+        let n_jobs = Self::style_ids().len();
+        let job = |k: usize| Self::style_job(head, seed, k);
+        let results = runner.run(n_jobs, &job);
+        Self::collect(seed, n_jobs, results)
+    }
+
+    /// Ids of every style the generator makes, in database order, without generating anything.
+    pub fn style_ids() -> Vec<String> {
+        let mut ids: Vec<String> = scalp::specs()
+            .iter()
+            .map(|s| format!("scalp-{}", s.id))
+            .collect();
+        ids.extend(
+            facial::beard_specs()
+                .iter()
+                .map(|s| format!("beard-{}", s.id)),
+        );
+        ids.extend(
+            facial::eyebrow_specs()
+                .iter()
+                .map(|s| format!("eyebrow-{}", s.id)),
+        );
+        ids
+    }
+
+    /// Generates one style exactly as [`Database::generate`] would (for commands that need only one).
+    pub fn generate_style(head: &Head, seed: u64, id: &str) -> Result<Style> {
+        let index = Self::style_ids()
+            .iter()
+            .position(|s| s == id)
+            .ok_or_else(|| CoreError::Unknown {
+                what: "style",
+                value: id.to_string(),
+            })?;
+        Self::style_job(head, seed, index)
+    }
+
+    fn style_job(head: &Head, seed: u64, k: usize) -> Result<Style> {
         let scalp_specs = scalp::specs();
         let beard_specs = facial::beard_specs();
         let eyebrow_specs = facial::eyebrow_specs();
         let (n_scalp, n_beard) = (scalp_specs.len(), beard_specs.len());
-        let n_jobs = n_scalp + n_beard + eyebrow_specs.len();
-        let job = |k: usize| -> Result<Style> {
-            let mut style = if k < n_scalp {
-                scalp::generate(head, &scalp_specs[k], seed.wrapping_add(1000 + k as u64))?
-            } else if k < n_scalp + n_beard {
-                let b = k - n_scalp;
-                facial::generate_beard(head, &beard_specs[b], seed.wrapping_add(2000 + b as u64))?
-            } else {
-                let e = k - n_scalp - n_beard;
-                facial::generate_eyebrow(head, &eyebrow_specs[e], seed.wrapping_add(3000 + e as u64))?
-            };
-            style.clusters = cluster::representative_clusters(&style);
-            Ok(style)
+        let mut style = if k < n_scalp {
+            scalp::generate(head, &scalp_specs[k], seed.wrapping_add(1000 + k as u64))?
+        } else if k < n_scalp + n_beard {
+            let b = k - n_scalp;
+            facial::generate_beard(head, &beard_specs[b], seed.wrapping_add(2000 + b as u64))?
+        } else {
+            let e = k - n_scalp - n_beard;
+            let spec = eyebrow_specs.get(e).ok_or_else(|| CoreError::Unknown {
+                what: "style index",
+                value: k.to_string(),
+            })?;
+            facial::generate_eyebrow(head, spec, seed.wrapping_add(3000 + e as u64))?
         };
-        let results = runner.run(n_jobs, &job);
+        style.clusters = cluster::representative_clusters(&style);
+        Ok(style)
+    }
+
+    fn collect(seed: u64, n_jobs: usize, results: Vec<Result<Style>>) -> Result<Self> {
         if results.len() != n_jobs {
             return Err(CoreError::InvalidParameter {
                 name: "runner",
@@ -233,10 +309,13 @@ impl Database {
 
     /// Looks a style up by id.
     pub fn style(&self, id: &str) -> Result<&Style> {
-        self.styles.iter().find(|s| s.id == id).ok_or_else(|| CoreError::Unknown {
-            what: "style",
-            value: id.to_string(),
-        })
+        self.styles
+            .iter()
+            .find(|s| s.id == id)
+            .ok_or_else(|| CoreError::Unknown {
+                what: "style",
+                value: id.to_string(),
+            })
     }
 
     /// Canonical bytes of everything generated: ids, topology, every model's samples as raw bits.
@@ -244,18 +323,30 @@ impl Database {
         let mut out = Vec::new();
         out.extend_from_slice(&self.seed.to_le_bytes());
         out.extend_from_slice(&self.generator_version.to_le_bytes());
-        let push_f32 = |out: &mut Vec<u8>, x: f32| out.extend_from_slice(&x.to_bits().to_le_bytes());
+        let push_f32 =
+            |out: &mut Vec<u8>, x: f32| out.extend_from_slice(&x.to_bits().to_le_bytes());
         for style in &self.styles {
             out.extend_from_slice(style.id.as_bytes());
             out.push(0);
             out.push(style.kind as u8);
             out.push(style.curliness_levels);
             for info in &style.strips {
-                for x in info.root.to_array().into_iter().chain(info.root_normal.to_array()) {
+                for x in info
+                    .root
+                    .to_array()
+                    .into_iter()
+                    .chain(info.root_normal.to_array())
+                {
                     push_f32(&mut out, x);
                 }
                 out.push(info.layer as u8);
-                for x in [info.style.width_root, info.style.width_tip, info.style.curvature, info.curl_phase, info.clearance] {
+                for x in [
+                    info.style.width_root,
+                    info.style.width_tip,
+                    info.style.curvature,
+                    info.curl_phase,
+                    info.clearance,
+                ] {
                     push_f32(&mut out, x);
                 }
             }

@@ -80,7 +80,13 @@ pub struct ScalpSpec {
     pub structure: Structure,
 }
 
-const fn spec(id: &'static str, name: &'static str, length: LengthClass, parting: Parting, structure: Structure) -> ScalpSpec {
+const fn spec(
+    id: &'static str,
+    name: &'static str,
+    length: LengthClass,
+    parting: Parting,
+    structure: Structure,
+) -> ScalpSpec {
     ScalpSpec {
         id,
         name,
@@ -96,40 +102,148 @@ pub fn specs() -> Vec<ScalpSpec> {
     use Parting as P;
     use Structure as S;
     vec![
-        spec("short-none", "Short, natural fall", Short, P::None, S::Plain),
+        spec(
+            "short-none",
+            "Short, natural fall",
+            Short,
+            P::None,
+            S::Plain,
+        ),
         spec("short-left", "Short, left part", Short, P::Left, S::Plain),
-        spec("short-right", "Short, right part", Short, P::Right, S::Plain),
-        spec("short-middle", "Short, middle part", Short, P::Middle, S::Plain),
+        spec(
+            "short-right",
+            "Short, right part",
+            Short,
+            P::Right,
+            S::Plain,
+        ),
+        spec(
+            "short-middle",
+            "Short, middle part",
+            Short,
+            P::Middle,
+            S::Plain,
+        ),
         spec("short-bangs", "Short with fringe", Short, P::None, S::Bangs),
-        spec("short-swept-back", "Short, swept back", Short, P::None, S::SweptBack),
+        spec(
+            "short-swept-back",
+            "Short, swept back",
+            Short,
+            P::None,
+            S::SweptBack,
+        ),
         spec("short-spiky", "Short spikes", Short, P::None, S::Spiky),
         spec("short-mohawk", "Mohawk", Short, P::None, S::Mohawk),
         spec("short-afro", "Short afro", Short, P::None, S::Afro),
-        spec("medium-none", "Medium, natural fall", Medium, P::None, S::Plain),
-        spec("medium-left", "Medium, left part", Medium, P::Left, S::Plain),
-        spec("medium-right", "Medium, right part", Medium, P::Right, S::Plain),
-        spec("medium-middle", "Medium bob, middle part", Medium, P::Middle, S::Plain),
-        spec("medium-bangs", "Medium bob with fringe", Medium, P::None, S::Bangs),
-        spec("medium-swept-back", "Medium, swept back", Medium, P::None, S::SweptBack),
+        spec(
+            "medium-none",
+            "Medium, natural fall",
+            Medium,
+            P::None,
+            S::Plain,
+        ),
+        spec(
+            "medium-left",
+            "Medium, left part",
+            Medium,
+            P::Left,
+            S::Plain,
+        ),
+        spec(
+            "medium-right",
+            "Medium, right part",
+            Medium,
+            P::Right,
+            S::Plain,
+        ),
+        spec(
+            "medium-middle",
+            "Medium bob, middle part",
+            Medium,
+            P::Middle,
+            S::Plain,
+        ),
+        spec(
+            "medium-bangs",
+            "Medium bob with fringe",
+            Medium,
+            P::None,
+            S::Bangs,
+        ),
+        spec(
+            "medium-swept-back",
+            "Medium, swept back",
+            Medium,
+            P::None,
+            S::SweptBack,
+        ),
         spec("medium-curls", "Medium curls", Medium, P::Middle, S::Curls),
         spec("medium-afro", "Big afro", Medium, P::None, S::Afro),
-        spec("medium-ponytail", "Medium ponytail", Medium, P::None, S::Ponytail { high: false }),
+        spec(
+            "medium-ponytail",
+            "Medium ponytail",
+            Medium,
+            P::None,
+            S::Ponytail { high: false },
+        ),
         spec("medium-bun", "Low bun", Medium, P::Middle, S::Bun),
         spec("long-none", "Long, natural fall", Long, P::None, S::Plain),
         spec("long-left", "Long, left part", Long, P::Left, S::Plain),
         spec("long-right", "Long, right part", Long, P::Right, S::Plain),
-        spec("long-middle", "Long, middle part", Long, P::Middle, S::Plain),
+        spec(
+            "long-middle",
+            "Long, middle part",
+            Long,
+            P::Middle,
+            S::Plain,
+        ),
         spec("long-bangs", "Long with fringe", Long, P::None, S::Bangs),
-        spec("long-swept-back", "Long, swept back", Long, P::None, S::SweptBack),
+        spec(
+            "long-swept-back",
+            "Long, swept back",
+            Long,
+            P::None,
+            S::SweptBack,
+        ),
         spec("long-curls", "Long curls", Long, P::Left, S::Curls),
-        spec("long-ponytail-high", "High ponytail", Long, P::None, S::Ponytail { high: true }),
-        spec("long-ponytail-low", "Low ponytail", Long, P::Middle, S::Ponytail { high: false }),
-        spec("long-side-ponytail", "Side ponytail", Long, P::Right, S::SidePonytail),
+        spec(
+            "long-ponytail-high",
+            "High ponytail",
+            Long,
+            P::None,
+            S::Ponytail { high: true },
+        ),
+        spec(
+            "long-ponytail-low",
+            "Low ponytail",
+            Long,
+            P::Middle,
+            S::Ponytail { high: false },
+        ),
+        spec(
+            "long-side-ponytail",
+            "Side ponytail",
+            Long,
+            P::Right,
+            S::SidePonytail,
+        ),
         spec("long-bun", "High bun", Long, P::None, S::Bun),
         spec("long-braid", "Single braid", Long, P::Middle, S::Braid),
         spec("long-pigtails", "Pigtails", Long, P::Middle, S::Pigtails),
-        spec("long-bangs-ponytail", "Ponytail with fringe", Long, P::None, S::Ponytail { high: true }),
-        spec("long-left-braid", "Braid, left part", Long, P::Left, S::Braid),
+        spec(
+            "long-bangs-ponytail",
+            "Ponytail with fringe",
+            Long,
+            P::None,
+            S::Ponytail { high: true },
+        ),
+        spec(
+            "long-left-braid",
+            "Braid, left part",
+            Long,
+            P::Left,
+            S::Braid,
+        ),
     ]
 }
 
@@ -168,10 +282,14 @@ impl VariationParams {
         }
         let mut rng = SplitMix64::new(seed).fork(j as u64);
         // Alternate longer/shorter and fuller/flatter so that the set spans both sides of the base.
-        let sign = if j % 2 == 0 { 1.0 } else { -1.0 };
+        let sign = if j.is_multiple_of(2) { 1.0 } else { -1.0 };
         Self {
             length_scale: 1.0 + sign * rng.range(0.12, 0.3),
-            volume: if j % 4 < 2 { rng.range(1.2, 1.9) } else { rng.range(0.45, 0.85) },
+            volume: if j % 4 < 2 {
+                rng.range(1.2, 1.9)
+            } else {
+                rng.range(0.45, 0.85)
+            },
             sweep: rng.range(-0.45, 0.45),
             gravity: rng.range(0.7, 1.35),
             lift: rng.range(-0.15, 0.45),
@@ -205,7 +323,18 @@ fn tie_direction(spec: &ScalpSpec, side: f32) -> (Vec3, f32) {
         Structure::Ponytail { high: false } => (Vec3::new(0.0, -0.45, -1.0), 0.08),
         Structure::SidePonytail => (Vec3::new(-0.8, -0.55, -0.45), 0.08),
         Structure::Pigtails => (Vec3::new(0.75 * side, -0.35, -0.6), 0.08),
-        Structure::Bun => (Vec3::new(0.0, if spec.length == LengthClass::Long { 0.6 } else { -0.2 }, -1.0), 0.05),
+        Structure::Bun => (
+            Vec3::new(
+                0.0,
+                if spec.length == LengthClass::Long {
+                    0.6
+                } else {
+                    -0.2
+                },
+                -1.0,
+            ),
+            0.05,
+        ),
         _ => (Vec3::new(0.0, -0.6, -1.0), 0.06),
     }
 }
@@ -214,9 +343,11 @@ fn tie_direction(spec: &ScalpSpec, side: f32) -> (Vec3, f32) {
 fn tie(head: &Head, local_dir: Vec3, lift: f32) -> SurfacePoint {
     let frame = head.frame();
     let probe = frame.to_world(local_dir.normalize_or_zero() * 2.5);
-    let mut s = head
-        .project_to_surface(probe)
-        .unwrap_or(SurfacePoint { position: frame.to_world(local_dir), normal: local_dir, triangle: 0 });
+    let mut s = head.project_to_surface(probe).unwrap_or(SurfacePoint {
+        position: frame.to_world(local_dir),
+        normal: local_dir,
+        triangle: 0,
+    });
     s.position += s.normal * (lift * frame.radius);
     s
 }
@@ -279,7 +410,11 @@ fn plan_for(
         length,
         flow,
         gravity: gravity_class * params.gravity,
-        clearance_root: if layer == Layer::Outer { 0.014 * r } else { 0.007 * r },
+        clearance_root: if layer == Layer::Outer {
+            0.014 * r
+        } else {
+            0.007 * r
+        },
         volume: volume_class * params.volume * if layer == Layer::Outer { 1.0 } else { 0.35 },
         lift: params.lift,
         turn: 0.35,
@@ -321,9 +456,17 @@ fn plan_for(
             plan.stand = true;
             plan.gravity = 0.35 * params.gravity;
             plan.volume *= 2.0;
-            length *= if spec.length == LengthClass::Short { 0.7 } else { 0.42 };
+            length *= if spec.length == LengthClass::Short {
+                0.7
+            } else {
+                0.42
+            };
         }
-        Structure::Ponytail { .. } | Structure::Bun | Structure::Braid | Structure::Pigtails | Structure::SidePonytail => {
+        Structure::Ponytail { .. }
+        | Structure::Bun
+        | Structure::Braid
+        | Structure::Pigtails
+        | Structure::SidePonytail => {
             let bangs_front = matches!(spec.id, "long-bangs-ponytail") && front;
             if bangs_front {
                 flow = Vec3::new(local.x * 0.6, -0.3, 1.0);
@@ -339,7 +482,8 @@ fn plan_for(
                         elevation: jitter.elevation,
                     },
                     Structure::Braid => {
-                        let strand = ((jitter.phase / std::f32::consts::TAU * 3.0).floor() as i32).rem_euclid(3) as u8;
+                        let strand = ((jitter.phase / std::f32::consts::TAU * 3.0).floor() as i32)
+                            .rem_euclid(3) as u8;
                         Tail::Braid {
                             strand,
                             amplitude: 0.11 * r,
@@ -374,7 +518,9 @@ pub(crate) fn finish_axis(head: &Head, path: &[Vec3], clearance: f32) -> Result<
         *p = head.push_out_fast(*p, clearance);
     }
     if axis.iter().any(|p| !p.is_finite()) {
-        return Err(CoreError::Head("growth produced a non-finite sample".into()));
+        return Err(CoreError::Head(
+            "growth produced a non-finite sample".into(),
+        ));
     }
     Ok(axis)
 }
@@ -387,7 +533,8 @@ pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
     let outer_roots = head.sample_scalp(spacing, seed ^ 0x5EED_0001);
     let inner_roots = head.sample_scalp(inner_spacing, seed ^ 0x5EED_0002);
     let mut rng = SplitMix64::new(seed);
-    let mut roots: Vec<(SurfacePoint, Layer)> = outer_roots.into_iter().map(|s| (s, Layer::Outer)).collect();
+    let mut roots: Vec<(SurfacePoint, Layer)> =
+        outer_roots.into_iter().map(|s| (s, Layer::Outer)).collect();
     roots.extend(inner_roots.into_iter().map(|s| (s, Layer::Inner)));
     let frame = head.frame();
     let mut strips = Vec::with_capacity(roots.len());
@@ -398,7 +545,11 @@ pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
             length: rng.range(0.88, 1.12),
             angle: rng.range(-0.12, 0.12),
             bundle: {
-                let v = Vec3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+                let v = Vec3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
                 v.clamp_length_max(1.0)
             },
             phase: {
@@ -412,7 +563,11 @@ pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
             Layer::Outer => (spacing * 1.9, 0.3),
             Layer::Inner => (inner_spacing * 1.6, 0.2),
         };
-        let clearance = if *layer == Layer::Outer { 0.014 * r } else { 0.007 * r };
+        let clearance = if *layer == Layer::Outer {
+            0.014 * r
+        } else {
+            0.007 * r
+        };
         strips.push(StripInfo {
             root: root.position + root.normal * clearance,
             root_normal: root.normal,
@@ -440,9 +595,23 @@ pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
             let path = grow_strand(head, root, &plan);
             let mut axis = finish_axis(head, &path, strips[i].clearance)?;
             if matches!(spec.structure, Structure::Afro) {
-                axis = super::curl::apply_curl(head, &axis, root.normal, Curl::SpinCurl, strips[i].curl_phase, strips[i].clearance);
+                axis = super::curl::apply_curl(
+                    head,
+                    &axis,
+                    root.normal,
+                    Curl::SpinCurl,
+                    strips[i].curl_phase,
+                    strips[i].clearance,
+                );
             } else if matches!(spec.structure, Structure::Curls) {
-                axis = super::curl::apply_curl(head, &axis, root.normal, Curl::Curly, strips[i].curl_phase, strips[i].clearance);
+                axis = super::curl::apply_curl(
+                    head,
+                    &axis,
+                    root.normal,
+                    Curl::Curly,
+                    strips[i].curl_phase,
+                    strips[i].clearance,
+                );
             }
             axis[0] = strips[i].root;
             model.push(axis);
@@ -453,13 +622,11 @@ pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
         format!("{:?}", spec.length).to_lowercase(),
         format!("part-{:?}", spec.parting).to_lowercase(),
     ];
-    tags.push(
-        match spec.structure {
-            Structure::Ponytail { high: true } => "ponytail-high".to_string(),
-            Structure::Ponytail { high: false } => "ponytail-low".to_string(),
-            s => format!("{s:?}").to_lowercase(),
-        },
-    );
+    tags.push(match spec.structure {
+        Structure::Ponytail { high: true } => "ponytail-high".to_string(),
+        Structure::Ponytail { high: false } => "ponytail-low".to_string(),
+        s => format!("{s:?}").to_lowercase(),
+    });
     Ok(Style {
         id: format!("scalp-{}", spec.id),
         name: spec.name.to_string(),

@@ -18,7 +18,7 @@ struct Builder {
 
 impl Builder {
     fn align(&mut self) {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
     }
@@ -85,14 +85,23 @@ pub fn write_glb(parts: &[ExportPart<'_>], hair_png: &[u8]) -> Result<Vec<u8>> {
             continue;
         }
         if m.normals.len() != m.positions.len() || m.indices.len() % 3 != 0 {
-            return Err(CoreError::Export(format!("part {} has inconsistent attribute counts", part.name)));
+            return Err(CoreError::Export(format!(
+                "part {} has inconsistent attribute counts",
+                part.name
+            )));
         }
         if let Some(bad) = m.indices.iter().find(|&&i| i as usize >= m.positions.len()) {
-            return Err(CoreError::Export(format!("part {} has index {bad} past its vertices", part.name)));
+            return Err(CoreError::Export(format!(
+                "part {} has index {bad} past its vertices",
+                part.name
+            )));
         }
         let pos: Vec<f32> = m.positions.iter().flat_map(|p| p.to_array()).collect();
         if pos.iter().any(|x| !x.is_finite()) {
-            return Err(CoreError::Export(format!("part {} has non-finite positions", part.name)));
+            return Err(CoreError::Export(format!(
+                "part {} has non-finite positions",
+                part.name
+            )));
         }
         let nrm: Vec<f32> = m.normals.iter().flat_map(|n| n.to_array()).collect();
         let position = b.floats(&pos, 3, true);
@@ -103,7 +112,10 @@ pub fn write_glb(parts: &[ExportPart<'_>], hair_png: &[u8]) -> Result<Vec<u8>> {
                 uses_hair = true;
                 let uv: Vec<f32> = m.uvs.iter().flat_map(|t| t.to_array()).collect();
                 if uv.len() / 2 != m.positions.len() {
-                    return Err(CoreError::Export(format!("part {} lacks texture coordinates", part.name)));
+                    return Err(CoreError::Export(format!(
+                        "part {} lacks texture coordinates",
+                        part.name
+                    )));
                 }
                 attributes["TEXCOORD_0"] = json!(b.floats(&uv, 2, false));
                 0
@@ -115,7 +127,9 @@ pub fn write_glb(parts: &[ExportPart<'_>], hair_png: &[u8]) -> Result<Vec<u8>> {
         nodes.push(json!({"name": part.name, "mesh": meshes.len() - 1}));
     }
     if meshes.is_empty() {
-        return Err(CoreError::Export("nothing to export: every part is empty".into()));
+        return Err(CoreError::Export(
+            "nothing to export: every part is empty".into(),
+        ));
     }
     let mut doc = json!({
         "asset": {"version": "2.0", "generator": concat!("HairBrush ", env!("CARGO_PKG_VERSION"))},
@@ -131,8 +145,10 @@ pub fn write_glb(parts: &[ExportPart<'_>], hair_png: &[u8]) -> Result<Vec<u8>> {
     });
     if uses_hair {
         let image_view = b.view(hair_png, None);
-        doc["images"] = json!([{"name": "hair", "bufferView": image_view, "mimeType": "image/png"}]);
-        doc["samplers"] = json!([{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}]);
+        doc["images"] =
+            json!([{"name": "hair", "bufferView": image_view, "mimeType": "image/png"}]);
+        doc["samplers"] =
+            json!([{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}]);
         doc["textures"] = json!([{"sampler": 0, "source": 0}]);
         doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = json!({"index": 0});
     }
@@ -141,11 +157,12 @@ pub fn write_glb(parts: &[ExportPart<'_>], hair_png: &[u8]) -> Result<Vec<u8>> {
     doc["bufferViews"] = Value::Array(b.views);
     doc["accessors"] = Value::Array(b.accessors);
     let mut json_bytes = serde_json::to_vec(&doc).map_err(|e| CoreError::Export(e.to_string()))?;
-    while json_bytes.len() % 4 != 0 {
+    while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
     let total = 12 + 8 + json_bytes.len() + 8 + b.bin.len();
-    let total32 = u32::try_from(total).map_err(|_| CoreError::Export(format!("glb of {total} bytes exceeds 4 GiB")))?;
+    let total32 = u32::try_from(total)
+        .map_err(|_| CoreError::Export(format!("glb of {total} bytes exceeds 4 GiB")))?;
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
     out.extend_from_slice(&2u32.to_le_bytes());
@@ -173,7 +190,11 @@ mod tests {
             uvs: vec![Vec2::ZERO, Vec2::X, Vec2::Y],
             indices: vec![0, 1, 2],
         };
-        let parts = [ExportPart { name: "hair", mesh: &mesh, material: MaterialKind::Hair }];
+        let parts = [ExportPart {
+            name: "hair",
+            mesh: &mesh,
+            material: MaterialKind::Hair,
+        }];
         let glb = write_glb(&parts, b"\x89PNG fake").expect("writes");
         assert_eq!(&glb[0..4], b"glTF");
         let total = u32::from_le_bytes([glb[8], glb[9], glb[10], glb[11]]) as usize;
@@ -182,7 +203,11 @@ mod tests {
         let doc: Value = serde_json::from_slice(&glb[20..20 + json_len]).expect("json chunk");
         assert_eq!(doc["accessors"][0]["max"], json!([1.0, 1.0, 0.0]));
         let empty = Mesh::default();
-        let parts = [ExportPart { name: "none", mesh: &empty, material: MaterialKind::Skin }];
+        let parts = [ExportPart {
+            name: "none",
+            mesh: &empty,
+            material: MaterialKind::Skin,
+        }];
         assert!(write_glb(&parts, b"").is_err());
     }
 }

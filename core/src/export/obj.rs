@@ -7,7 +7,11 @@ use std::fmt::Write;
 /// Writes `(obj text, mtl text)`. The OBJ names `mtl_file`; the MTL names `texture_file`.
 pub fn write_obj(parts: &[ExportPart<'_>], mtl_file: &str, texture_file: &str) -> (String, String) {
     let mut obj = String::new();
-    let _ = writeln!(obj, "# HairBrush {} strip hair export", env!("CARGO_PKG_VERSION"));
+    let _ = writeln!(
+        obj,
+        "# HairBrush {} strip hair export",
+        env!("CARGO_PKG_VERSION")
+    );
     let _ = writeln!(obj, "mtllib {mtl_file}");
     let mut base = 1usize;
     for part in parts {
@@ -41,10 +45,16 @@ pub fn write_obj(parts: &[ExportPart<'_>], mtl_file: &str, texture_file: &str) -
         let _ = writeln!(mtl, "newmtl {}", kind.name());
         match kind {
             MaterialKind::Hair => {
-                let _ = writeln!(mtl, "Kd 1.000 1.000 1.000\nKs 0.100 0.100 0.100\nNs 40\nd 1.0\nmap_Kd {texture_file}\nmap_d {texture_file}");
+                let _ = writeln!(
+                    mtl,
+                    "Kd 1.000 1.000 1.000\nKs 0.100 0.100 0.100\nNs 40\nd 1.0\nmap_Kd {texture_file}\nmap_d {texture_file}"
+                );
             }
             MaterialKind::Skin => {
-                let _ = writeln!(mtl, "Kd 0.800 0.620 0.520\nKs 0.050 0.050 0.050\nNs 10\nd 1.0");
+                let _ = writeln!(
+                    mtl,
+                    "Kd 0.800 0.620 0.520\nKs 0.050 0.050 0.050\nNs 10\nd 1.0"
+                );
             }
         }
     }

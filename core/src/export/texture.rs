@@ -70,7 +70,11 @@ pub fn hair_texture(width: u32, height: u32, seed: u64) -> Rgba8Image {
             pixels.push((coverage[idx] * edge * 255.0).clamp(0.0, 255.0) as u8);
         }
     }
-    Rgba8Image { width, height, pixels }
+    Rgba8Image {
+        width,
+        height,
+        pixels,
+    }
 }
 
 /// Encodes an image as PNG.
@@ -80,7 +84,9 @@ pub fn encode_png(image: &Rgba8Image) -> Result<Vec<u8>> {
         let mut encoder = png::Encoder::new(&mut out, image.width, image.height);
         encoder.set_color(png::ColorType::Rgba);
         encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header().map_err(|e| CoreError::Export(format!("png header: {e}")))?;
+        let mut writer = encoder
+            .write_header()
+            .map_err(|e| CoreError::Export(format!("png header: {e}")))?;
         writer
             .write_image_data(&image.pixels)
             .map_err(|e| CoreError::Export(format!("png data: {e}")))?;

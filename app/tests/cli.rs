@@ -1,0 +1,223 @@
+//! The command-line interface as users and other tools meet it: `db list --json`, `export` to .glb
+//! (checked by the Khronos glTF-Validator) and .obj (loaded by a standard OBJ reader), the demo, and
+//! clear errors for bad arguments.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hairbrush(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
+        .args(args)
+        .output()
+        .expect("the hairbrush binary runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hairbrush-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+#[path = "../../tests/src/gltf.rs"]
+mod gltf;
+use gltf::validate_gltf;
+
+#[test]
+fn db_list_json_has_the_documented_fields_and_counts() {
+    let out = hairbrush(&["db", "list", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let styles: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).expect("a JSON array");
+    let mut counts = std::collections::BTreeMap::new();
+    for s in &styles {
+        for field in ["id", "name", "kind"] {
+            assert!(s[field].is_string(), "{field} in {s}");
+        }
+        for field in ["n_variations", "n_strips", "n_outer", "curliness_levels"] {
+            assert!(s[field].is_u64(), "{field} in {s}");
+        }
+        let kind = s["kind"].as_str().unwrap_or_default().to_string();
+        assert!(["scalp", "beard", "eyebrow"].contains(&kind.as_str()));
+        if kind == "scalp" {
+            assert!(s["n_variations"].as_u64() >= Some(10), "{s}");
+        }
+        assert!(s["n_outer"].as_u64() <= s["n_strips"].as_u64());
+        *counts.entry(kind).or_insert(0) += 1;
+    }
+    assert!(
+        counts["scalp"] >= 30 && counts["beard"] >= 5 && counts["eyebrow"] >= 5,
+        "{counts:?}"
+    );
+}
+
+#[test]
+fn exported_glb_files_pass_the_validator() {
+    let dir = temp_dir("glb");
+    let cases: [&[&str]; 4] = [
+        &["--style", "scalp-long-ponytail-high", "--with-head"],
+        &[
+            "--style",
+            "scalp-medium-bangs",
+            "--variation",
+            "7",
+            "--curl",
+            "2",
+        ],
+        &["--style", "beard-full", "--with-head", "--curl", "1"],
+        &["--style", "eyebrow-arched"],
+    ];
+    let mut files = Vec::new();
+    for (k, case) in cases.iter().enumerate() {
+        let path = dir.join(format!("case{k}.glb"));
+        let path_str = path.to_string_lossy().to_string();
+        let mut args = vec!["export"];
+        args.extend_from_slice(case);
+        args.extend_from_slice(&["--out", &path_str]);
+        let out = hairbrush(&args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            std::fs::metadata(&path)
+                .map(|m| m.len() > 10_000)
+                .unwrap_or(false)
+        );
+        files.push(path);
+    }
+    validate_gltf(&files);
+}
+
+#[test]
+fn exported_obj_loads_in_a_standard_reader() {
+    let dir = temp_dir("obj");
+    let path = dir.join("bob.obj");
+    let out = hairbrush(&[
+        "export",
+        "--style",
+        "scalp-medium-middle",
+        "--with-head",
+        "--out",
+        &path.to_string_lossy(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (models, materials) = tobj::load_obj(
+        &path,
+        &tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ..Default::default()
+        },
+    )
+    .expect("tobj reads the obj");
+    let materials = materials.expect("tobj reads the mtl");
+    assert_eq!(models.len(), 2, "hair and head objects");
+    let hair = models
+        .iter()
+        .find(|m| m.name == "hair")
+        .expect("hair object");
+    assert!(hair.mesh.positions.len() > 3 * 10_000);
+    assert_eq!(hair.mesh.texcoords.len() / 2, hair.mesh.positions.len() / 3);
+    assert_eq!(hair.mesh.normals.len(), hair.mesh.positions.len());
+    let hair_material = &materials[hair.mesh.material_id.expect("hair has a material")];
+    assert_eq!(hair_material.name, "hair");
+    let texture = hair_material
+        .diffuse_texture
+        .as_deref()
+        .expect("hair texture referenced");
+    assert!(
+        dir.join(texture).exists(),
+        "texture {texture} written beside the obj"
+    );
+}
+
+#[test]
+fn bad_arguments_fail_clearly() {
+    let dir = temp_dir("bad");
+    let out_path = dir.join("x.glb").to_string_lossy().to_string();
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["export", "--style", "scalp-nope", "--out", &out_path],
+            "unknown style",
+        ),
+        (
+            &["export", "--style", "scalp-short-left", "--out", "x.fbx"],
+            "unsupported output",
+        ),
+        (
+            &[
+                "export",
+                "--style",
+                "scalp-short-left",
+                "--curl",
+                "9",
+                "--out",
+                &out_path,
+            ],
+            "curl level 9",
+        ),
+        (
+            &[
+                "export",
+                "--style",
+                "scalp-short-left",
+                "--variation",
+                "99",
+                "--out",
+                &out_path,
+            ],
+            "unknown variation",
+        ),
+        (
+            &[
+                "export",
+                "--style",
+                "eyebrow-thin",
+                "--curl",
+                "2",
+                "--out",
+                &out_path,
+            ],
+            "unknown curl level",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = hairbrush(args);
+        assert!(!out.status.success(), "{args:?} should fail");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
+    assert!(
+        !Path::new(&out_path).exists(),
+        "nothing is written on error"
+    );
+}
+
+#[test]
+fn demo_writes_valid_files() {
+    let dir = temp_dir("demo");
+    let out = hairbrush(&["demo", "--out", &dir.to_string_lossy()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut glbs: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("demo dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "glb"))
+        .collect();
+    glbs.sort();
+    assert!(glbs.len() >= 8, "{glbs:?}");
+    validate_gltf(&glbs);
+    assert!(dir.join("scalp-medium-middle.obj").exists());
+}
