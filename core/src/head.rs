@@ -538,6 +538,22 @@ impl Head {
         q
     }
 
+    /// Collision resolution for one output sample: `(position, still_inside)`. Most samples are
+    /// cleared by one level-set lookup; the rest get the exact local test and, if needed, are moved to
+    /// the surface plus `clearance` along its normal.
+    pub fn resolve_collision(&self, p: Vec3, clearance: f32) -> (Vec3, bool) {
+        if self.level_set.lower_bound(p) >= clearance {
+            return (p, false);
+        }
+        let q = self.push_out_fast(p, clearance);
+        let inside = if self.level_set.is_below(q) {
+            self.level_set.signed_distance(q) < 0.0
+        } else {
+            self.signed_distance_local(q).0 < 0.0
+        };
+        (q, inside)
+    }
+
     /// `p` if it lies at least `clearance` outside the head; otherwise its projection onto the surface,
     /// lifted `clearance` along the outward normal (the paper's collision resolution, refined with
     /// exact geometry near the surface).

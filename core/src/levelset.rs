@@ -333,6 +333,26 @@ impl LevelSet {
         }
     }
 
+    /// A cheap lower bound of the signed distance at `p`: the value of the nearest node minus the
+    /// largest change possible within half a cell diagonal (distance fields are 1-Lipschitz). One
+    /// memory read.
+    pub fn lower_bound(&self, p: Vec3) -> f32 {
+        let upper = self.upper();
+        let clamped = p.clamp(self.origin, upper);
+        let mut out = p - clamped;
+        if out.y < 0.0 {
+            out.y = 0.0;
+        }
+        let local = (clamped - self.origin) * (1.0 / self.cell) + Vec3::splat(0.5);
+        let i = (local.x as usize).min(self.dims[0] - 1);
+        let j = (local.y as usize).min(self.dims[1] - 1);
+        let k = (local.z as usize).min(self.dims[2] - 1);
+        let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];
+        // Both are lower bounds: the field is 1-Lipschitz, and the head lies inside the grid.
+        let off = out.length();
+        (d - 0.87 * self.cell - off).max(off)
+    }
+
     /// Signed distance at `p` (trilinear), negative inside.
     pub fn signed_distance(&self, p: Vec3) -> f32 {
         self.sample(p).0

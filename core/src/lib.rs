@@ -22,6 +22,7 @@
 //! assert_eq!(mesh.positions.len(), 30 * 5);
 //! ```
 
+pub mod brush;
 pub mod db;
 pub mod distance;
 pub mod error;
@@ -33,6 +34,7 @@ pub mod mesh;
 pub mod obj;
 pub mod rng;
 pub mod strip;
+pub mod suggest;
 
 pub use error::{CoreError, Result};
 pub use glam;

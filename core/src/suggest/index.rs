@@ -1,0 +1,187 @@
+//! Per-style data the suggestion pipeline reuses: mean shapes B_i of every blending basis (eq. 4),
+//! lengths, and R*-trees over the outer strips keyed by three of their samples, which give exact
+//! nearest-by-d_SM queries: the key distance is a lower bound of d_SM (d_SM = ΔL·d ≥ d ≥ the distance
+//! over any subset of samples), so candidates come out of the tree in an order that lets the search
+//! stop as soon as the bound passes the best exact distance.
+
+use crate::db::{Database, Layer, Style};
+use crate::distance::distance_strip_strip_with_lengths;
+use crate::strip::{Axis, N_SAMPLES, axis_length};
+use glam::Vec3;
+use rstar::{AABB, PointDistance, RTree, RTreeObject};
+
+/// Samples whose coordinates form a strip's key.
+const KEY_SAMPLES: [usize; 3] = [0, N_SAMPLES / 2, N_SAMPLES - 1];
+
+/// The 9-dimensional key of an axis.
+pub fn strip_key(axis: &Axis) -> [f32; 9] {
+    let mut key = [0.0; 9];
+    for (slot, &k) in KEY_SAMPLES.iter().enumerate() {
+        key[slot * 3] = axis[k].x;
+        key[slot * 3 + 1] = axis[k].y;
+        key[slot * 3 + 2] = axis[k].z;
+    }
+    key
+}
+
+/// One strip of one model in a key tree.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeyedStrip {
+    key: [f32; 9],
+    /// Model index.
+    pub model: u32,
+    /// Strip index.
+    pub strip: u32,
+}
+
+impl RTreeObject for KeyedStrip {
+    type Envelope = AABB<[f32; 9]>;
+    fn envelope(&self) -> Self::Envelope {
+        AABB::from_point(self.key)
+    }
+}
+
+impl PointDistance for KeyedStrip {
+    fn distance_2(&self, point: &[f32; 9]) -> f32 {
+        self.key.iter().zip(point).map(|(a, b)| (a - b) * (a - b)).sum()
+    }
+}
+
+/// The nearest strip to a query by d_SM.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Match {
+    /// Model the strip belongs to.
+    pub model: u32,
+    /// Strip index (the blending basis).
+    pub strip: u32,
+    /// d_SM from the query.
+    pub distance: f32,
+}
+
+/// A style prepared for suggestions.
+#[derive(Debug, Clone)]
+pub struct PreparedStyle {
+    /// Index of the style in the database.
+    pub style_index: usize,
+    /// Mean shape B_i of each strip over the style's models.
+    pub means: Vec<Axis>,
+    /// Arc length of each mean shape.
+    pub mean_lengths: Vec<f32>,
+    /// `lengths[model][strip]`.
+    pub lengths: Vec<Vec<f32>>,
+    /// Outer strips of every model.
+    pub outer_tree: RTree<KeyedStrip>,
+    /// Outer strips of the base model only.
+    pub base_tree: RTree<KeyedStrip>,
+}
+
+impl PreparedStyle {
+    /// Prepares one style.
+    pub fn new(style_index: usize, style: &Style) -> Self {
+        let n = style.n_strips();
+        let n_models = style.models.len().max(1) as f32;
+        let means: Vec<Axis> = (0..n)
+            .map(|i| {
+                std::array::from_fn(|k| {
+                    let sum: Vec3 = style.models.iter().map(|m| m[i][k]).fold(Vec3::ZERO, |a, b| a + b);
+                    sum / n_models
+                })
+            })
+            .collect();
+        let mean_lengths = means.iter().map(axis_length).collect();
+        let lengths = style.models.iter().map(|m| m.iter().map(axis_length).collect()).collect();
+        let keyed = |models: &mut dyn Iterator<Item = (usize, &Vec<Axis>)>| {
+            let mut items = Vec::new();
+            for (j, model) in models {
+                for (i, axis) in model.iter().enumerate() {
+                    if style.strips[i].layer == Layer::Outer {
+                        items.push(KeyedStrip {
+                            key: strip_key(axis),
+                            model: j as u32,
+                            strip: i as u32,
+                        });
+                    }
+                }
+            }
+            RTree::bulk_load(items)
+        };
+        let outer_tree = keyed(&mut style.models.iter().enumerate());
+        let base_tree = keyed(&mut style.models.iter().enumerate().take(1));
+        Self {
+            style_index,
+            means,
+            mean_lengths,
+            lengths,
+            outer_tree,
+            base_tree,
+        }
+    }
+
+    /// Exact nearest outer strip to `query` by d_SM in `tree` (ties broken by model, then strip).
+    pub fn nearest(&self, style: &Style, tree: &RTree<KeyedStrip>, query: &Axis, query_length: f32) -> Option<Match> {
+        let mut best: Option<Match> = None;
+        for (candidate, key_d2) in tree.nearest_neighbor_iter_with_distance_2(strip_key(query)) {
+            if let Some(b) = best
+                && key_d2.sqrt() > b.distance
+            {
+                break;
+            }
+            let (j, i) = (candidate.model as usize, candidate.strip as usize);
+            let d = distance_strip_strip_with_lengths(query, query_length, &style.models[j][i], self.lengths[j][i]);
+            let better = match best {
+                None => true,
+                Some(b) => d < b.distance || (d == b.distance && (candidate.model, candidate.strip) < (b.model, b.strip)),
+            };
+            if better {
+                best = Some(Match {
+                    model: candidate.model,
+                    strip: candidate.strip,
+                    distance: d,
+                });
+            }
+        }
+        best
+    }
+
+    /// Exact nearest by brute force over the same strips as `tree` would hold (for tests and
+    /// benchmarks against the tree).
+    pub fn nearest_brute_force(&self, style: &Style, base_only: bool, query: &Axis, query_length: f32) -> Option<Match> {
+        let mut best: Option<Match> = None;
+        let n_models = if base_only { 1 } else { style.models.len() };
+        for j in 0..n_models {
+            for i in 0..style.n_strips() {
+                if style.strips[i].layer != Layer::Outer {
+                    continue;
+                }
+                let d = distance_strip_strip_with_lengths(query, query_length, &style.models[j][i], self.lengths[j][i]);
+                if best.is_none_or(|b| d < b.distance) {
+                    best = Some(Match {
+                        model: j as u32,
+                        strip: i as u32,
+                        distance: d,
+                    });
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Every style of a database, prepared.
+#[derive(Debug, Clone)]
+pub struct DbIndex<'a> {
+    /// The database.
+    pub db: &'a Database,
+    /// One entry per style, in database order.
+    pub styles: Vec<PreparedStyle>,
+}
+
+impl<'a> DbIndex<'a> {
+    /// Prepares every style.
+    pub fn new(db: &'a Database) -> Self {
+        Self {
+            db,
+            styles: db.styles.iter().enumerate().map(|(k, s)| PreparedStyle::new(k, s)).collect(),
+        }
+    }
+}

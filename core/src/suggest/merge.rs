@@ -1,0 +1,85 @@
+//! Merging with accepted hair: an occupancy grid over the space hair can occupy. Every sample of an
+//! accepted strip marks its cell and spreads occupancy to the neighbouring cells with a Gaussian
+//! kernel; a suggested strip with more than the threshold fraction (60 %, as the paper) of its samples
+//! in occupied cells overlaps accepted hair and is removed.
+
+use crate::head::HeadFrame;
+use crate::strip::Axis;
+use glam::Vec3;
+
+/// A dense occupancy grid.
+#[derive(Debug, Clone)]
+pub struct Occupancy {
+    origin: Vec3,
+    cell: f32,
+    dims: [usize; 3],
+    values: Vec<f32>,
+}
+
+/// Occupancy above which a cell counts as occupied.
+pub const OCCUPIED: f32 = 0.25;
+
+impl Occupancy {
+    /// An empty grid around a head: wide enough for long hair (down to six cranium radii below the
+    /// centre), cells of `cell` units.
+    pub fn around(frame: &HeadFrame, cell: f32) -> Self {
+        let r = frame.radius;
+        let origin = frame.center + Vec3::new(-4.0 * r, -6.5 * r, -4.0 * r);
+        let extent = Vec3::new(8.0 * r, 9.5 * r, 8.0 * r);
+        let dims = [0, 1, 2].map(|a| (extent[a] / cell).ceil() as usize + 1);
+        Self {
+            origin,
+            cell,
+            dims,
+            values: vec![0.0; dims[0] * dims[1] * dims[2]],
+        }
+    }
+
+    fn cell_of(&self, p: Vec3) -> Option<[usize; 3]> {
+        let local = (p - self.origin) / self.cell;
+        if !local.is_finite() || local.min_element() < 0.0 {
+            return None;
+        }
+        let c = [local.x as usize, local.y as usize, local.z as usize];
+        (c[0] < self.dims[0] && c[1] < self.dims[1] && c[2] < self.dims[2]).then_some(c)
+    }
+
+    fn index(&self, c: [usize; 3]) -> usize {
+        c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
+    }
+
+    /// Marks the samples of `axis`: 1 in its cells, a Gaussian (σ = 0.7 cells) in the 26 neighbours.
+    pub fn add(&mut self, axis: &Axis) {
+        for p in axis {
+            let Some(c) = self.cell_of(*p) else { continue };
+            for dz in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let n = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
+                        if n.iter().zip(&self.dims).any(|(&v, &d)| v < 0 || v >= d as i64) {
+                            continue;
+                        }
+                        let d2 = (dx * dx + dy * dy + dz * dz) as f32;
+                        let w = libm::expf(-d2 / (2.0 * 0.7 * 0.7));
+                        let idx = self.index([n[0] as usize, n[1] as usize, n[2] as usize]);
+                        self.values[idx] = self.values[idx].max(w);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Fraction of the samples of `axis` in occupied cells.
+    pub fn occupied_fraction(&self, axis: &Axis) -> f32 {
+        let occupied = axis
+            .iter()
+            .filter(|p| self.cell_of(**p).is_some_and(|c| self.values[self.index(c)] > OCCUPIED))
+            .count();
+        occupied as f32 / axis.len() as f32
+    }
+
+    /// Whether any cell is occupied.
+    pub fn is_empty(&self) -> bool {
+        self.values.iter().all(|v| *v <= OCCUPIED)
+    }
+}

@@ -1,0 +1,389 @@
+//! The suggestion engine: from sparse guide strips to a complete fitted hairstyle (the paper's
+//! "Full-scale hair generation"). Pure and deterministic: the same guides, accepted strips, database
+//! and classifier give byte-identical strips.
+//!
+//! Pipeline: classify the last guides (a [`StyleClassifier`]) → match each guide to its closest outer
+//! strip by d_SM among the chosen style's models (an exact R*-tree search, [`index`]) → fit t, α, s
+//! per key strip with L-BFGS ([`fit`], eq. 4–6) → propagate coefficients to every other basis by the
+//! d_SM between mean shapes (eq. 7) → blend → deform toward the guides, root fixed, and propagate the
+//! displacements the same way (eq. 8) → drop strips that overlap accepted hair ([`merge`]) → push
+//! samples out of the head → rebuild frames (and meshes).
+
+pub mod classify;
+pub mod fit;
+pub mod index;
+pub mod merge;
+
+use crate::brush::root_fixed_weight;
+use crate::db::Style;
+use crate::distance::distance_strip_strip_with_lengths;
+use crate::error::{CoreError, Result};
+use crate::head::Head;
+use crate::mesh::{Mesh, mesh_strips};
+use crate::strip::{Axis, N_SAMPLES, Strip, axis_length};
+pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_styles};
+pub use fit::{Coefficients, FitConfig};
+use glam::Vec3;
+pub use index::DbIndex;
+
+/// Settings of the pipeline. All fixed numbers, so results are reproducible.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SuggestConfig {
+    /// How many of the latest guides feed the prediction (6, as the paper).
+    pub max_guides: usize,
+    /// σ of equation 7, relative to the cranium radius. The paper's 0.08 (metres) on a real cranium
+    /// of about 9.5 cm is 0.84 cranium radii.
+    pub sigma_relative: f32,
+    /// Distance (in σ) at which a basis weighs as much toward the base model (and no deformation) as
+    /// toward a key strip: far from every guide the suggestion falls back to the default model.
+    pub default_distance_sigmas: f32,
+    /// L-BFGS settings.
+    pub fit: FitConfig,
+    /// Occupancy grid cell, relative to the cranium radius.
+    pub merge_cell_relative: f32,
+    /// Fraction of a strip's samples in occupied cells above which it is dropped (0.6, as the paper).
+    pub merge_threshold: f32,
+    /// Vertices across each strip of suggestion meshes.
+    pub n_cross: usize,
+}
+
+impl Default for SuggestConfig {
+    fn default() -> Self {
+        Self {
+            max_guides: 6,
+            sigma_relative: 0.84,
+            default_distance_sigmas: 8.0,
+            fit: FitConfig::default(),
+            merge_cell_relative: 0.12,
+            merge_threshold: 0.6,
+            n_cross: 3,
+        }
+    }
+}
+
+/// How one guide was fitted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyFit {
+    /// Index of the guide among those used.
+    pub guide: usize,
+    /// Blending basis (strip index in the style) it matched.
+    pub strip: u32,
+    /// Model of the closest strip.
+    pub model: u32,
+    /// d_SM to it.
+    pub match_distance: f32,
+    /// Fitted coefficients.
+    pub coefficients: Coefficients,
+}
+
+/// A suggested hairstyle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Suggestion {
+    /// Index of the chosen style.
+    pub style: usize,
+    /// Its id.
+    pub style_id: String,
+    /// The classifier's ranking, best first.
+    pub ranking: Vec<StyleScore>,
+    /// The classifier's name.
+    pub classifier: String,
+    /// The suggested strips (after merging and collision).
+    pub strips: Vec<Strip>,
+    /// For each suggested strip, its index in the style.
+    pub source: Vec<u32>,
+    /// Strips dropped because they overlap accepted hair.
+    pub removed_by_merge: usize,
+    /// Key-strip fits.
+    pub key_fits: Vec<KeyFit>,
+    /// Mean distance per sample from each guide to its fitted strip (after blending and deformation).
+    pub guide_fit: f32,
+    /// The same for the closest strip of the style's unfitted base model.
+    pub default_fit: f32,
+    /// Samples of the output still inside the head (0 unless collision failed).
+    pub inside_head: usize,
+}
+
+impl Suggestion {
+    /// Meshes of the suggested strips.
+    pub fn mesh(&self, n_cross: usize) -> Result<Mesh> {
+        mesh_strips(&self.strips, n_cross)
+    }
+}
+
+/// The engine over one head and database.
+#[derive(Debug)]
+pub struct Engine<'a> {
+    /// The head.
+    pub head: &'a Head,
+    /// The prepared database.
+    pub index: DbIndex<'a>,
+    /// Settings.
+    pub config: SuggestConfig,
+}
+
+fn mean_distance(a: &Axis, b: &Axis) -> f32 {
+    (0..N_SAMPLES).map(|k| a[k].distance(b[k])).sum::<f32>() / N_SAMPLES as f32
+}
+
+impl<'a> Engine<'a> {
+    /// Prepares every style of `db`.
+    pub fn new(head: &'a Head, db: &'a crate::db::Database, config: SuggestConfig) -> Self {
+        Self {
+            head,
+            index: DbIndex::new(db),
+            config,
+        }
+    }
+
+    /// Classifies the latest guides.
+    pub fn classify(&self, guides: &[Strip], classifier: &dyn StyleClassifier) -> Result<Vec<StyleScore>> {
+        let used = self.latest(guides)?;
+        let axes: Vec<Axis> = used.iter().map(|g| g.points).collect();
+        Ok(rank_styles(classifier.scores(&axes, &self.index), &self.index))
+    }
+
+    fn latest<'g>(&self, guides: &'g [Strip]) -> Result<&'g [Strip]> {
+        if guides.is_empty() {
+            return Err(CoreError::InvalidParameter {
+                name: "guides",
+                value: "0".into(),
+                reason: "a suggestion needs at least one guide strip",
+            });
+        }
+        for (i, g) in guides.iter().enumerate() {
+            if let Some(k) = g.points.iter().position(|p| !p.is_finite()) {
+                let p = g.points[k];
+                return Err(CoreError::NonFinite { index: i * N_SAMPLES + k, x: p.x, y: p.y, z: p.z });
+            }
+        }
+        Ok(&guides[guides.len().saturating_sub(self.config.max_guides.max(1))..])
+    }
+
+    /// Suggests a hairstyle for `guides` around the `accepted` strips. With `forced_style` the
+    /// classifier still ranks, but the named style is used.
+    pub fn suggest(
+        &self,
+        guides: &[Strip],
+        accepted: &[Strip],
+        classifier: &dyn StyleClassifier,
+        forced_style: Option<&str>,
+    ) -> Result<Suggestion> {
+        let used = self.latest(guides)?;
+        let ranking = self.classify(guides, classifier)?;
+        let style_index = match forced_style {
+            Some(id) => self
+                .index
+                .db
+                .styles
+                .iter()
+                .position(|s| s.id == id)
+                .ok_or_else(|| CoreError::Unknown { what: "style", value: id.to_string() })?,
+            None => ranking.first().map(|s| s.style).ok_or_else(|| CoreError::Unknown {
+                what: "style",
+                value: "the classifier ranked no style".into(),
+            })?,
+        };
+        let mut suggestion = self.fit_style(style_index, used, accepted)?;
+        suggestion.ranking = ranking;
+        suggestion.classifier = classifier.name();
+        Ok(suggestion)
+    }
+
+    /// Matching, fitting, propagation, deformation, merging and collision for one style.
+    pub fn fit_style(&self, style_index: usize, guides: &[Strip], accepted: &[Strip]) -> Result<Suggestion> {
+        let style: &Style = self.index.db.styles.get(style_index).ok_or_else(|| CoreError::Unknown {
+            what: "style index",
+            value: style_index.to_string(),
+        })?;
+        let prepared = &self.index.styles[style_index];
+        let n = style.n_strips();
+        let n_models = style.models.len();
+        let sigma = self.config.sigma_relative * self.head.frame().radius;
+
+        // Strip matching, then key-strip fitting. Two guides on one basis: the closer one keeps it.
+        let mut key_fits: Vec<KeyFit> = Vec::new();
+        let mut default_fit = 0.0;
+        for (g, guide) in guides.iter().enumerate() {
+            let length = axis_length(&guide.points);
+            let Some(m) = prepared.nearest(style, &prepared.outer_tree, &guide.points, length) else {
+                return Err(CoreError::Unknown { what: "outer strip", value: format!("style {} has none", style.id) });
+            };
+            if let Some(base) = prepared.nearest(style, &prepared.base_tree, &guide.points, length) {
+                default_fit += mean_distance(&guide.points, &style.models[0][base.strip as usize]);
+            }
+            if let Some(existing) = key_fits.iter_mut().find(|k| k.strip == m.strip) {
+                if m.distance < existing.match_distance {
+                    existing.guide = g;
+                    existing.model = m.model;
+                    existing.match_distance = m.distance;
+                }
+                continue;
+            }
+            key_fits.push(KeyFit {
+                guide: g,
+                strip: m.strip,
+                model: m.model,
+                match_distance: m.distance,
+                coefficients: Coefficients::of_model(n_models, 0),
+            });
+        }
+        default_fit /= guides.len() as f32;
+        let basis_models = |i: usize| -> Vec<&Axis> { style.models.iter().map(|m| &m[i]).collect() };
+        for key in &mut key_fits {
+            let i = key.strip as usize;
+            key.coefficients = fit::fit_key_strip(
+                &guides[key.guide].points,
+                &basis_models(i),
+                &prepared.means[i],
+                style.strips[i].root,
+                &self.config.fit,
+            );
+        }
+
+        // Kernel weights of every basis to every key (eq. 7), from d_SM between mean shapes.
+        let default_weight = libm::expf(-self.config.default_distance_sigmas);
+        let kernels: Vec<Vec<f32>> = key_fits
+            .iter()
+            .map(|key| {
+                let i = key.strip as usize;
+                (0..n)
+                    .map(|j| {
+                        let d = distance_strip_strip_with_lengths(
+                            &prepared.means[i],
+                            prepared.mean_lengths[i],
+                            &prepared.means[j],
+                            prepared.mean_lengths[j],
+                        );
+                        libm::expf(-d / sigma)
+                    })
+                    .collect()
+            })
+            .collect();
+        let key_of: Vec<Option<usize>> = (0..n).map(|j| key_fits.iter().position(|k| k.strip as usize == j)).collect();
+
+        // Coefficient propagation and blending.
+        let base = Coefficients::of_model(n_models, 0);
+        let mut blended: Vec<Axis> = Vec::with_capacity(n);
+        let mut coefficients = Coefficients { t: 0.0, alpha: vec![0.0; n_models], s: 0.0 };
+        for j in 0..n {
+            let c = match key_of[j] {
+                Some(k) => &key_fits[k].coefficients,
+                None => {
+                    let mut total = default_weight;
+                    coefficients.t = default_weight * base.t;
+                    coefficients.s = default_weight * base.s;
+                    for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
+                        *a = default_weight * b;
+                    }
+                    for (key, kernel) in key_fits.iter().zip(&kernels) {
+                        let w = kernel[j];
+                        total += w;
+                        coefficients.t += w * key.coefficients.t;
+                        coefficients.s += w * key.coefficients.s;
+                        for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
+                            *a += w * b;
+                        }
+                    }
+                    coefficients.t /= total;
+                    coefficients.s /= total;
+                    for a in &mut coefficients.alpha {
+                        *a /= total;
+                    }
+                    &coefficients
+                }
+            };
+            blended.push(fit::blend(&basis_models(j), &prepared.means[j], style.strips[j].root, c));
+        }
+
+        // Deformation toward the guides (eq. 8), propagated like the coefficients.
+        let displacements: Vec<[Vec3; N_SAMPLES]> = key_fits
+            .iter()
+            .map(|key| {
+                let guide = &guides[key.guide].points;
+                let v = &blended[key.strip as usize];
+                std::array::from_fn(|k| (guide[k] - v[k]) * root_fixed_weight(k))
+            })
+            .collect();
+        let mut deformed = blended;
+        for (j, axis) in deformed.iter_mut().enumerate() {
+            match key_of[j] {
+                Some(k) => {
+                    for (p, d) in axis.iter_mut().zip(&displacements[k]) {
+                        *p += *d;
+                    }
+                }
+                None => {
+                    let total: f32 = default_weight + kernels.iter().map(|kern| kern[j]).sum::<f32>();
+                    for (kern, disp) in kernels.iter().zip(&displacements) {
+                        let w = kern[j] / total;
+                        if w < 1e-6 {
+                            continue;
+                        }
+                        for (p, d) in axis.iter_mut().zip(disp) {
+                            *p += *d * w;
+                        }
+                    }
+                }
+            }
+        }
+
+        // Merging with accepted hair.
+        let keep: Vec<bool> = if accepted.is_empty() {
+            vec![true; n]
+        } else {
+            let mut occupancy = merge::Occupancy::around(&self.head.frame(), self.config.merge_cell_relative * self.head.frame().radius);
+            for strip in accepted {
+                occupancy.add(&strip.points);
+            }
+            deformed.iter().map(|axis| occupancy.occupied_fraction(axis) <= self.config.merge_threshold).collect()
+        };
+
+        // Collision, then frames.
+        let mut strips = Vec::with_capacity(n);
+        let mut source = Vec::with_capacity(n);
+        let mut inside_head = 0usize;
+        let mut guide_fit = 0.0;
+        let mut resolved_keys = vec![None; key_fits.len()];
+        for j in 0..n {
+            if !keep[j] && key_of[j].is_none() {
+                continue;
+            }
+            let info = &style.strips[j];
+            let mut axis = deformed[j];
+            for p in axis.iter_mut().skip(1) {
+                let (q, still_inside) = self.head.resolve_collision(*p, info.clearance);
+                *p = q;
+                inside_head += usize::from(still_inside);
+            }
+            if let Some(k) = key_of[j] {
+                resolved_keys[k] = Some(axis);
+                if !keep[j] {
+                    continue;
+                }
+            }
+            strips.push(Strip::from_axis(axis, info.style, info.root_normal));
+            source.push(j as u32);
+        }
+        for (key, axis) in key_fits.iter().zip(&resolved_keys) {
+            if let Some(axis) = axis {
+                guide_fit += mean_distance(&guides[key.guide].points, axis);
+            }
+        }
+        guide_fit /= key_fits.len().max(1) as f32;
+        // Guides sharing a basis were fitted once: count them with the fit of the basis they share.
+        let removed_by_merge = keep.iter().filter(|k| !**k).count();
+        Ok(Suggestion {
+            style: style_index,
+            style_id: style.id.clone(),
+            ranking: Vec::new(),
+            classifier: String::new(),
+            strips,
+            source,
+            removed_by_merge,
+            key_fits,
+            guide_fit,
+            default_fit,
+            inside_head,
+        })
+    }
+}
