@@ -32,6 +32,30 @@ pub enum Command {
     },
     /// Export one model of a style as .glb or .obj.
     Export(ExportArgs),
+    /// Suggest a complete hairstyle for guide strokes.
+    Suggest {
+        /// Guides file: {"strokes": [{"brush", "mirror", "points"}]}.
+        #[arg(long)]
+        guides: PathBuf,
+        /// Use this style instead of the classifier's choice.
+        #[arg(long)]
+        style: Option<String>,
+        /// Write the suggested strips (.glb or .obj).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print one JSON line.
+        #[arg(long)]
+        json: bool,
+        /// Database seed.
+        #[arg(long, default_value_t = DEFAULT_SEED)]
+        seed: u64,
+    },
+    /// Benchmarks.
+    Bench {
+        /// What to measure.
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
     /// Headless demo: export a selection of styles and print a summary.
     Demo {
         /// Output directory.
@@ -40,6 +64,26 @@ pub enum Command {
         /// Database seed.
         #[arg(long, default_value_t = DEFAULT_SEED)]
         seed: u64,
+    },
+}
+
+/// Benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchWhat {
+    /// The whole suggestion for a style of N strips and K guides.
+    Suggest {
+        /// Strips in the fitted style.
+        #[arg(long, default_value_t = 2000)]
+        strips: usize,
+        /// Guide strips.
+        #[arg(long, default_value_t = 6)]
+        guides: usize,
+        /// Timed runs (at least 200 are recommended).
+        #[arg(long, default_value_t = 200)]
+        runs: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -109,6 +153,37 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
         },
         Command::Export(args) => export(&args),
         Command::Demo { out, seed } => demo(&out, seed),
+        Command::Suggest {
+            guides,
+            style,
+            out,
+            json,
+            seed,
+        } => {
+            let world = World::load(seed)?;
+            crate::suggest::run_suggest(&world, &guides, style.as_deref(), out.as_deref(), json)
+        }
+        Command::Bench { what } => match what {
+            BenchWhat::Suggest {
+                strips,
+                guides,
+                runs,
+                json: as_json,
+            } => {
+                if !(1..=20_000).contains(&strips) || !(1..=64).contains(&guides) {
+                    anyhow::bail!("--strips must be 1..=20000 and --guides 1..=64");
+                }
+                let world = World::load(DEFAULT_SEED)?;
+                let report =
+                    crate::suggest::run_bench(&world.head, &world.db, strips, guides, runs)?;
+                if as_json {
+                    println!("{}", serde_json::to_string(&report)?);
+                } else {
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                }
+                Ok(())
+            }
+        },
     }
 }
 

@@ -4,12 +4,17 @@
 
 use crate::error::{CoreError, Result};
 use crate::head::Head;
-use crate::strip::{Axis, N_SAMPLES, Strip, StripStyle, bishop_frames, resample_axis, resample_polyline, validate_polyline};
+use crate::strip::{
+    Axis, N_SAMPLES, Strip, StripStyle, bishop_frames, resample_axis, resample_polyline,
+    validate_polyline,
+};
 use glam::Vec3;
 use std::f32::consts::TAU;
 
 /// The brush a stroke was drawn with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum BrushKind {
     /// The stroke as drawn.
@@ -71,6 +76,48 @@ pub struct Stroke {
     pub params: BrushParams,
 }
 
+/// A guides file: `{"strokes": [{"brush": "free"|"attach"|"spin"|"braid", "mirror": bool,
+/// "points": [[x, y, z], ...], "params": {...}}]}` in the head's coordinates.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GuidesFile {
+    /// Strokes in drawing order.
+    pub strokes: Vec<Stroke>,
+}
+
+/// Most strokes accepted in one guides file.
+pub const MAX_STROKES: usize = 10_000;
+
+impl GuidesFile {
+    /// Parses and validates a guides file: every stroke must be a usable polyline.
+    pub fn from_json(bytes: &[u8]) -> Result<Self> {
+        let file: GuidesFile = serde_json::from_slice(bytes).map_err(|e| CoreError::InvalidParameter {
+            name: "guides",
+            value: format!("line {} column {}", e.line(), e.column()),
+            reason: "not a guides file: expected {\"strokes\": [{\"brush\", \"mirror\", \"points\"}]}",
+        })?;
+        if file.strokes.is_empty() || file.strokes.len() > MAX_STROKES {
+            return Err(CoreError::InvalidParameter {
+                name: "strokes",
+                value: file.strokes.len().to_string(),
+                reason: "a guides file needs 1 to 10,000 strokes",
+            });
+        }
+        for stroke in &file.strokes {
+            validate_polyline(&stroke.points)?;
+        }
+        Ok(file)
+    }
+
+    /// The guide strips of every stroke, in order.
+    pub fn strips(&self, head: &Head) -> Result<Vec<Strip>> {
+        let mut out = Vec::new();
+        for stroke in &self.strokes {
+            out.extend(stroke_strips(head, stroke)?);
+        }
+        Ok(out)
+    }
+}
+
 /// Mirrors a point across the head's sagittal plane (x = centre x).
 pub fn mirror_point(head: &Head, p: Vec3) -> Vec3 {
     let cx = head.frame().center.x;
@@ -81,7 +128,13 @@ pub fn mirror_point(head: &Head, p: Vec3) -> Vec3 {
 pub fn stroke_strips(head: &Head, stroke: &Stroke) -> Result<Vec<Strip>> {
     validate_polyline(&stroke.points)?;
     let p = &stroke.params;
-    for (name, v) in [("spin_radius", p.spin_radius), ("spin_turns", p.spin_turns), ("braid_width", p.braid_width), ("braid_periods", p.braid_periods), ("width", p.width)] {
+    for (name, v) in [
+        ("spin_radius", p.spin_radius),
+        ("spin_turns", p.spin_turns),
+        ("braid_width", p.braid_width),
+        ("braid_periods", p.braid_periods),
+        ("width", p.width),
+    ] {
         if !v.is_finite() || !(0.0..=20.0).contains(&v) {
             return Err(CoreError::InvalidParameter {
                 name,
@@ -92,7 +145,11 @@ pub fn stroke_strips(head: &Head, stroke: &Stroke) -> Result<Vec<Strip>> {
     }
     let mut out = stroke_strips_one(head, stroke, &stroke.points)?;
     if stroke.mirror {
-        let mirrored: Vec<Vec3> = stroke.points.iter().map(|q| mirror_point(head, *q)).collect();
+        let mirrored: Vec<Vec3> = stroke
+            .points
+            .iter()
+            .map(|q| mirror_point(head, *q))
+            .collect();
         out.extend(stroke_strips_one(head, stroke, &mirrored)?);
     }
     Ok(out)
@@ -107,14 +164,21 @@ fn stroke_strips_one(head: &Head, stroke: &Stroke, points: &[Vec3]) -> Result<Ve
     let mut fine = match stroke.brush {
         BrushKind::Attach => fine
             .iter()
-            .map(|q| head.project_to_scalp(*q).map(|s| s.position + s.normal * clearance).unwrap_or(*q))
+            .map(|q| {
+                head.project_to_scalp(*q)
+                    .map(|s| s.position + s.normal * clearance)
+                    .unwrap_or(*q)
+            })
             .collect(),
         _ => fine,
     };
     if params.anchor {
         anchor_root(head, &mut fine);
     }
-    let root_normal = head.project_to_surface(fine[0]).map(|s| s.normal).unwrap_or(Vec3::Y);
+    let root_normal = head
+        .project_to_surface(fine[0])
+        .map(|s| s.normal)
+        .unwrap_or(Vec3::Y);
     let style = StripStyle {
         width_root: params.width * r,
         width_tip: params.width * r * 0.7,
@@ -127,7 +191,11 @@ fn stroke_strips_one(head: &Head, stroke: &Stroke, points: &[Vec3]) -> Result<Ve
             let turns = params.spin_turns * length / r;
             vec![around_axis(&fine, root_normal, |s| {
                 let a = TAU * turns * s;
-                (libm::cosf(a) - 1.0, libm::sinf(a), params.spin_radius * r * ramp(s))
+                (
+                    libm::cosf(a) - 1.0,
+                    libm::sinf(a),
+                    params.spin_radius * r * ramp(s),
+                )
             })]
         }
         BrushKind::Braid => (0..3)
@@ -136,7 +204,11 @@ fn stroke_strips_one(head: &Head, stroke: &Stroke, points: &[Vec3]) -> Result<Ve
                 let periods = params.braid_periods * length / r;
                 around_axis(&fine, root_normal, |s| {
                     let a = TAU * periods * s + phase;
-                    (libm::sinf(a), 0.5 * libm::sinf(2.0 * a), params.braid_width * r * (1.0 - 0.4 * s) * ramp(s))
+                    (
+                        libm::sinf(a),
+                        0.5 * libm::sinf(2.0 * a),
+                        params.braid_width * r * (1.0 - 0.4 * s) * ramp(s),
+                    )
                 })
             })
             .collect(),
@@ -161,7 +233,11 @@ fn ramp(s: f32) -> f32 {
 }
 
 /// Offsets a fine polyline in its own Bishop frames: `pattern(s) = (along r, along n, amplitude)`.
-fn around_axis(points: &[Vec3], normal: Vec3, pattern: impl Fn(f32) -> (f32, f32, f32)) -> Vec<Vec3> {
+fn around_axis(
+    points: &[Vec3],
+    normal: Vec3,
+    pattern: impl Fn(f32) -> (f32, f32, f32),
+) -> Vec<Vec3> {
     let frames = bishop_frames(points, normal);
     let n = points.len();
     (0..n)
@@ -176,8 +252,12 @@ fn around_axis(points: &[Vec3], normal: Vec3, pattern: impl Fn(f32) -> (f32, f32
 /// Automatic root anchoring: when the stroke starts within one cranium radius of the scalp, the stroke
 /// is bent so that its root lands on the scalp, the correction fading out along the first half.
 pub fn anchor_root(head: &Head, points: &mut [Vec3]) {
-    let Some(first) = points.first().copied() else { return };
-    let Some(scalp) = head.project_to_surface(first) else { return };
+    let Some(first) = points.first().copied() else {
+        return;
+    };
+    let Some(scalp) = head.project_to_surface(first) else {
+        return;
+    };
     let clearance = 0.014 * head.frame().radius;
     let target = scalp.position + scalp.normal * clearance;
     let shift = target - first;
@@ -200,7 +280,14 @@ pub fn root_fixed_weight(k: usize) -> f32 {
 /// Manual deformation: moves the selected strips by `offset` (root fixed, full at the tip); with
 /// `propagate`, the other strips follow with a Gaussian falloff (σ = `sigma`) of their root's distance
 /// to the nearest selected root. Frames are rebuilt; samples are kept out of the head.
-pub fn deform_strips(head: &Head, strips: &mut [Strip], selected: &[usize], offset: Vec3, propagate: bool, sigma: f32) -> Result<()> {
+pub fn deform_strips(
+    head: &Head,
+    strips: &mut [Strip],
+    selected: &[usize],
+    offset: Vec3,
+    propagate: bool,
+    sigma: f32,
+) -> Result<()> {
     if !offset.is_finite() || offset.length() > 100.0 * head.frame().radius {
         return Err(CoreError::InvalidParameter {
             name: "offset",
@@ -220,7 +307,10 @@ pub fn deform_strips(head: &Head, strips: &mut [Strip], selected: &[usize], offs
         let weight = if selected.contains(&i) {
             1.0
         } else if propagate && sigma > 0.0 {
-            let d = roots.iter().map(|r| r.distance(strip.points[0])).fold(f32::INFINITY, f32::min);
+            let d = roots
+                .iter()
+                .map(|r| r.distance(strip.points[0]))
+                .fold(f32::INFINITY, f32::min);
             libm::expf(-(d * d) / (2.0 * sigma * sigma))
         } else {
             0.0

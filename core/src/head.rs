@@ -545,6 +545,18 @@ impl Head {
         if self.level_set.lower_bound(p) >= clearance {
             return (p, false);
         }
+        // Away from thin parts the trilinear field is accurate to a small fraction of the clearance:
+        // the level set alone resolves the sample.
+        if !self.level_set.is_thin(p) {
+            if self.level_set.signed_distance(p) >= clearance {
+                return (p, false);
+            }
+            let q = self.level_set.push_out(p, clearance);
+            if !self.level_set.is_thin(q) && self.level_set.signed_distance(q) >= clearance * 0.999
+            {
+                return (q, false);
+            }
+        }
         let q = self.push_out_fast(p, clearance);
         let inside = if self.level_set.is_below(q) {
             self.level_set.signed_distance(q) < 0.0

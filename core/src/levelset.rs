@@ -29,9 +29,25 @@ pub struct LevelSet {
     distance: Vec<f32>,
     direction: Vec<Vec3>,
     nearest_triangle: Vec<u32>,
+    /// Per cell (indexed by its lowest node): whether the nearest triangles of its corners face in
+    /// clearly different directions (a thin part such as an ear, or a sharp fold), where trilinear
+    /// interpolation of distances is unreliable.
+    thin: Vec<bool>,
 }
 
 const UNSET: u32 = u32::MAX;
+
+/// Offsets of a cell's eight corners from its lowest node.
+const CORNERS: [(usize, usize, usize); 8] = [
+    (0, 0, 0),
+    (1, 0, 0),
+    (0, 1, 0),
+    (1, 1, 0),
+    (0, 0, 1),
+    (1, 0, 1),
+    (0, 1, 1),
+    (1, 1, 1),
+];
 
 impl LevelSet {
     /// Builds the level set of `surface` on a grid of spacing `cell` covering its bounds plus `margin`
@@ -188,6 +204,22 @@ impl LevelSet {
                 }
             }
         }
+        let mut thin = vec![false; n_nodes];
+        for k in 0..dims[2] - 1 {
+            for j in 0..dims[1] - 1 {
+                for i in 0..dims[0] - 1 {
+                    let mut normals = [Vec3::ZERO; 8];
+                    for (slot, (di, dj, dk)) in CORNERS.into_iter().enumerate() {
+                        let t = from[node(i + di, j + dj, k + dk)];
+                        if t != UNSET {
+                            normals[slot] = surface.pseudonormal(t as usize, Feature::Face);
+                        }
+                    }
+                    thin[node(i, j, k)] =
+                        (0..8).any(|a| (a + 1..8).any(|b| normals[a].dot(normals[b]) < 0.5));
+                }
+            }
+        }
         Self {
             origin,
             cell,
@@ -195,6 +227,7 @@ impl LevelSet {
             distance,
             direction,
             nearest_triangle: from,
+            thin,
         }
     }
 
@@ -351,6 +384,19 @@ impl LevelSet {
         // Both are lower bounds: the field is 1-Lipschitz, and the head lies inside the grid.
         let off = out.length();
         (d - 0.87 * self.cell - off).max(off)
+    }
+
+    /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
+    pub fn is_thin(&self, p: Vec3) -> bool {
+        let local = (p - self.origin) * (1.0 / self.cell);
+        if !local.is_finite() || local.min_element() < 0.0 {
+            return false;
+        }
+        let (i, j, k) = (local.x as usize, local.y as usize, local.z as usize);
+        if i + 1 >= self.dims[0] || j + 1 >= self.dims[1] || k + 1 >= self.dims[2] {
+            return false;
+        }
+        self.thin[i + self.dims[0] * (j + self.dims[1] * k)]
     }
 
     /// Signed distance at `p` (trilinear), negative inside.

@@ -215,17 +215,37 @@ pub fn any_perpendicular(v: Vec3) -> Vec3 {
 /// Bishop frames along `points` by parallel transport (double reflection). The root frame's normal is
 /// `normal_hint` made perpendicular to the root tangent (any perpendicular if the hint is parallel).
 pub fn bishop_frames(points: &[Vec3], normal_hint: Vec3) -> Vec<Frame> {
-    let tangents = axis_tangents(points);
-    let mut frames = Vec::with_capacity(points.len());
-    let d0 = tangents[0];
+    let mut frames = vec![
+        Frame {
+            d: Vec3::Y,
+            r: Vec3::X,
+            n: Vec3::Z
+        };
+        points.len()
+    ];
+    bishop_frames_into(points, normal_hint, &mut frames);
+    frames
+}
+
+/// [`bishop_frames`] into a caller's buffer of the same length (no allocation).
+pub fn bishop_frames_into(points: &[Vec3], normal_hint: Vec3, frames: &mut [Frame]) {
+    let n = points.len();
+    if n == 0 || frames.len() != n {
+        return;
+    }
+    let tangent = |i: usize| {
+        let t = (points[(i + 1).min(n - 1)] - points[i.saturating_sub(1)]).normalize_or_zero();
+        if t == Vec3::ZERO { Vec3::Y } else { t }
+    };
+    let d0 = tangent(0);
     let mut n0 = normal_hint - d0 * normal_hint.dot(d0);
     n0 = if n0.length_squared() > 1e-12 {
         n0.normalize()
     } else {
         any_perpendicular(d0)
     };
-    frames.push(orthonormal_frame(d0, n0));
-    for i in 1..points.len() {
+    frames[0] = orthonormal_frame(d0, n0);
+    for i in 1..n {
         let prev = frames[i - 1];
         let v1 = points[i] - points[i - 1];
         let c1 = v1.dot(v1);
@@ -237,7 +257,7 @@ pub fn bishop_frames(points: &[Vec3], normal_hint: Vec3) -> Vec<Frame> {
         } else {
             (prev.n, prev.d)
         };
-        let ti = tangents[i];
+        let ti = tangent(i);
         let v2 = ti - t_l;
         let c2 = v2.dot(v2);
         let ni = if c2 > 1e-20 {
@@ -245,9 +265,8 @@ pub fn bishop_frames(points: &[Vec3], normal_hint: Vec3) -> Vec<Frame> {
         } else {
             n_l
         };
-        frames.push(orthonormal_frame(ti, ni));
+        frames[i] = orthonormal_frame(ti, ni);
     }
-    frames
 }
 
 /// Re-orthonormalises a frame from a tangent and an approximate normal (Gram–Schmidt).
@@ -265,9 +284,12 @@ fn orthonormal_frame(d: Vec3, n_approx: Vec3) -> Frame {
 impl Strip {
     /// A strip from an axis and its style, with Bishop frames whose root normal follows `normal_hint`.
     pub fn from_axis(points: Axis, style: StripStyle, normal_hint: Vec3) -> Self {
-        let frames_vec = bishop_frames(&points, normal_hint);
-        let mut frames = [frames_vec[0]; N_SAMPLES];
-        frames.copy_from_slice(&frames_vec);
+        let mut frames = [Frame {
+            d: Vec3::Y,
+            r: Vec3::X,
+            n: Vec3::Z,
+        }; N_SAMPLES];
+        bishop_frames_into(&points, normal_hint, &mut frames);
         Self {
             points,
             frames,

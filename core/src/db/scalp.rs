@@ -527,11 +527,47 @@ pub(crate) fn finish_axis(head: &Head, path: &[Vec3], clearance: f32) -> Result<
 
 /// Generates one scalp style.
 pub fn generate(head: &Head, spec: &ScalpSpec, seed: u64) -> Result<Style> {
+    generate_sized(head, spec, seed, None)
+}
+
+/// Blue-noise roots of at least `count` points, as evenly spread as the count allows.
+fn roots_at_least(head: &Head, count: usize, seed: u64) -> Vec<SurfacePoint> {
+    let mut spacing = (0.6 * head.scalp_area() / count.max(1) as f32).sqrt();
+    for _ in 0..12 {
+        let roots = head.sample_scalp(spacing, seed);
+        if roots.len() >= count {
+            return roots.into_iter().take(count).collect();
+        }
+        spacing *= 0.85;
+    }
+    head.sample_scalp(spacing, seed)
+}
+
+/// Generates one scalp style; with `n_strips`, with exactly that many strips (three quarters outer),
+/// for benchmarks that scale the work.
+pub fn generate_sized(
+    head: &Head,
+    spec: &ScalpSpec,
+    seed: u64,
+    n_strips: Option<usize>,
+) -> Result<Style> {
     let r = head.frame().radius;
-    let spacing = root_spacing(spec.length) * r;
-    let inner_spacing = 0.17 * r;
-    let outer_roots = head.sample_scalp(spacing, seed ^ 0x5EED_0001);
-    let inner_roots = head.sample_scalp(inner_spacing, seed ^ 0x5EED_0002);
+    let mut spacing = root_spacing(spec.length) * r;
+    let mut inner_spacing = 0.17 * r;
+    let (outer_roots, inner_roots) = match n_strips {
+        None => (
+            head.sample_scalp(spacing, seed ^ 0x5EED_0001),
+            head.sample_scalp(inner_spacing, seed ^ 0x5EED_0002),
+        ),
+        Some(n) => {
+            let n_outer = (n * 3).div_ceil(4);
+            let outer = roots_at_least(head, n_outer, seed ^ 0x5EED_0001);
+            let inner = roots_at_least(head, n - n_outer, seed ^ 0x5EED_0002);
+            spacing = (0.6 * head.scalp_area() / n_outer.max(1) as f32).sqrt();
+            inner_spacing = (0.6 * head.scalp_area() / (n - n_outer).max(1) as f32).sqrt();
+            (outer, inner)
+        }
+    };
     let mut rng = SplitMix64::new(seed);
     let mut roots: Vec<(SurfacePoint, Layer)> =
         outer_roots.into_iter().map(|s| (s, Layer::Outer)).collect();

@@ -1,6 +1,6 @@
 //! Hairstyle classification: the trait the strip-pair network plugs into, and the built-in
-//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip of
-//! the style's base model).
+//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip
+//! among the style's models).
 
 use super::index::DbIndex;
 use crate::strip::{Axis, axis_length};
@@ -31,9 +31,11 @@ pub fn rank_styles(mut scores: Vec<StyleScore>, index: &DbIndex<'_>) -> Vec<Styl
         s.score = round_score(s.score);
     }
     scores.sort_by(|a, b| {
-        b.score
-            .total_cmp(&a.score)
-            .then_with(|| index.db.styles[a.style].id.cmp(&index.db.styles[b.style].id))
+        b.score.total_cmp(&a.score).then_with(|| {
+            index.db.styles[a.style]
+                .id
+                .cmp(&index.db.styles[b.style].id)
+        })
     });
     scores
 }
@@ -47,10 +49,19 @@ fn round_score(x: f32) -> f32 {
     libm::roundf(x * scale) / scale
 }
 
-/// The baseline: for each style, the sum over guides of d_SM to the nearest outer strip of its base
-/// model; the score is the negated sum.
+/// The baseline: for each style, the sum over guides of d_SM to the nearest outer strip of any of its
+/// models (base or variation); the score is the negated sum.
+///
+/// Best-first branch and bound: every style first gets a cheap lower bound of its total (from the
+/// root runs of its strips, [`super::index::PreparedStyle::lower_bound`]); styles are then scored
+/// exactly in increasing order of that bound, each search capped by the fifth best total found so
+/// far, and scoring stops once a bound reaches it. The top five are exact; every other style is
+/// ranked by a lower bound of its total that is still worse than all of them. Deterministic.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NearestStripBaseline;
+
+/// How many leading styles the baseline scores exactly.
+pub const EXACT_TOP: usize = 5;
 
 impl StyleClassifier for NearestStripBaseline {
     fn name(&self) -> String {
@@ -59,26 +70,58 @@ impl StyleClassifier for NearestStripBaseline {
 
     fn scores(&self, guides: &[Axis], index: &DbIndex<'_>) -> Vec<StyleScore> {
         let lengths: Vec<f32> = guides.iter().map(axis_length).collect();
-        index
+        let mut order: Vec<(f32, usize)> = index
             .styles
             .iter()
-            .map(|prepared| {
-                let style = &index.db.styles[prepared.style_index];
-                let total: f32 = guides
-                    .iter()
-                    .zip(&lengths)
-                    .map(|(g, &l)| {
-                        prepared
-                            .nearest(style, &prepared.base_tree, g, l)
-                            .map(|m| m.distance)
-                            .unwrap_or(f32::INFINITY)
-                    })
-                    .sum();
-                StyleScore {
-                    style: prepared.style_index,
-                    score: -total,
-                }
+            .enumerate()
+            .map(|(k, prepared)| {
+                (
+                    guides.iter().map(|g| prepared.lower_bound(g)).sum::<f32>(),
+                    k,
+                )
             })
-            .collect()
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut exact_totals: Vec<f32> = Vec::new();
+        let mut out = Vec::with_capacity(index.styles.len());
+        for (bound, k) in order {
+            let prepared = &index.styles[k];
+            let style = &index.db.styles[prepared.style_index];
+            let threshold = if exact_totals.len() >= EXACT_TOP {
+                exact_totals[EXACT_TOP - 1]
+            } else {
+                f32::INFINITY
+            };
+            if bound >= threshold {
+                out.push(StyleScore {
+                    style: prepared.style_index,
+                    score: -bound,
+                });
+                continue;
+            }
+            let mut total = 0.0f32;
+            let mut complete = true;
+            for (g, &l) in guides.iter().zip(&lengths) {
+                match prepared.nearest_within(style, &prepared.outer_tree, g, l, threshold - total)
+                {
+                    Some(m) => total += m.distance,
+                    None => {
+                        // Nothing under the cap: this style cannot enter the top five.
+                        total = threshold.max(bound);
+                        complete = false;
+                        break;
+                    }
+                }
+            }
+            if complete {
+                let at = exact_totals.partition_point(|t| *t <= total);
+                exact_totals.insert(at, total);
+            }
+            out.push(StyleScore {
+                style: prepared.style_index,
+                score: -total,
+            });
+        }
+        out
     }
 }

@@ -34,7 +34,11 @@ impl Coefficients {
         if let Some(a) = alpha.get_mut(model) {
             *a = 1.0;
         }
-        Self { t: 1.0, alpha, s: 1.0 }
+        Self {
+            t: 1.0,
+            alpha,
+            s: 1.0,
+        }
     }
 }
 
@@ -131,10 +135,19 @@ impl Gradient for Problem<'_> {
         let m = self.displacements.len();
         let (t, alpha, s) = self.unpack(x);
         let (r, a) = self.residual(t, &alpha, s);
-        let dot = |u: &[[f64; 3]], v: &[[f64; 3]]| -> f64 { u.iter().zip(v).map(|(p, q)| p[0] * q[0] + p[1] * q[1] + p[2] * q[2]).sum() };
+        let dot = |u: &[[f64; 3]], v: &[[f64; 3]]| -> f64 {
+            u.iter()
+                .zip(v)
+                .map(|(p, q)| p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
+                .sum()
+        };
         let df_dt = -2.0 * dot(&r, &a);
         let df_ds = -2.0 * dot(&r, &self.mean_rel);
-        let df_dalpha: Vec<f64> = self.displacements.iter().map(|d| -2.0 * t * dot(&r, d)).collect();
+        let df_dalpha: Vec<f64> = self
+            .displacements
+            .iter()
+            .map(|d| -2.0 * t * dot(&r, d))
+            .collect();
         let weighted: f64 = df_dalpha.iter().zip(&alpha).map(|(g, w)| g * w).sum();
         let mut g = vec![0.0; m + 2];
         g[0] = df_dt * t;
@@ -148,7 +161,13 @@ impl Gradient for Problem<'_> {
 
 /// Fits one guide to one basis. `models[k]` is the basis strip in model k, `mean` their mean, `root`
 /// their shared root. Starts from the base model's coefficients.
-pub fn fit_key_strip(guide: &Axis, models: &[&Axis], mean: &Axis, root: Vec3, config: &FitConfig) -> Coefficients {
+pub fn fit_key_strip(
+    guide: &Axis,
+    models: &[&Axis],
+    mean: &Axis,
+    root: Vec3,
+    config: &FitConfig,
+) -> Coefficients {
     let n_models = models.len();
     let fallback = Coefficients::of_model(n_models, 0);
     if n_models == 0 {
@@ -158,7 +177,10 @@ pub fn fit_key_strip(guide: &Axis, models: &[&Axis], mean: &Axis, root: Vec3, co
     // The root sample is fixed by construction; fit the other samples.
     let problem = Problem {
         target: (1..N_SAMPLES).map(|k| to64(guide[k] - root)).collect(),
-        displacements: models.iter().map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect()).collect(),
+        displacements: models
+            .iter()
+            .map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect())
+            .collect(),
         mean_rel: (1..N_SAMPLES).map(|k| to64(mean[k] - root)).collect(),
         _guide: guide,
     };
@@ -180,7 +202,12 @@ pub fn fit_key_strip(guide: &Axis, models: &[&Axis], mean: &Axis, root: Vec3, co
             let best = state.get_best_param().or(state.get_param());
             match best {
                 Some(x) if x.iter().all(|v| v.is_finite()) => {
-                    let (t, alpha, s) = res.problem.problem.as_ref().map(|p| p.unpack(x)).unwrap_or((1.0, vec![], 1.0));
+                    let (t, alpha, s) = res
+                        .problem
+                        .problem
+                        .as_ref()
+                        .map(|p| p.unpack(x))
+                        .unwrap_or((1.0, vec![], 1.0));
                     if alpha.len() != n_models {
                         return fallback;
                     }
@@ -210,9 +237,13 @@ mod tests {
 
     #[test]
     fn recovers_a_blend_of_the_models() {
-        let models: Vec<Axis> = (0..5).map(|k| bent(0.2 * k as f32, 1.0 + 0.1 * k as f32)).collect();
+        let models: Vec<Axis> = (0..5)
+            .map(|k| bent(0.2 * k as f32, 1.0 + 0.1 * k as f32))
+            .collect();
         let refs: Vec<&Axis> = models.iter().collect();
-        let mean: Axis = std::array::from_fn(|i| models.iter().map(|m| m[i]).fold(Vec3::ZERO, |a, b| a + b) / 5.0);
+        let mean: Axis = std::array::from_fn(|i| {
+            models.iter().map(|m| m[i]).fold(Vec3::ZERO, |a, b| a + b) / 5.0
+        });
         let truth = Coefficients {
             t: 1.0,
             alpha: vec![0.0, 0.25, 0.75, 0.0, 0.0],
@@ -221,13 +252,19 @@ mod tests {
         let target = blend(&refs, &mean, Vec3::ZERO, &truth);
         let fit = fit_key_strip(&target, &refs, &mean, Vec3::ZERO, &FitConfig::default());
         let fitted = blend(&refs, &mean, Vec3::ZERO, &fit);
-        let err: f32 = (0..N_SAMPLES).map(|k| fitted[k].distance(target[k])).sum::<f32>() / N_SAMPLES as f32;
+        let err: f32 = (0..N_SAMPLES)
+            .map(|k| fitted[k].distance(target[k]))
+            .sum::<f32>()
+            / N_SAMPLES as f32;
         assert!(err < 2e-3, "mean error {err}, {fit:?}");
         assert!((fit.alpha.iter().sum::<f32>() - 1.0).abs() < 1e-5);
         assert!(fit.alpha.iter().all(|a| (0.0..=1.0).contains(a)));
         assert!(fit.t > 0.0 && fit.s > 0.0);
         // Deterministic.
-        assert_eq!(fit, fit_key_strip(&target, &refs, &mean, Vec3::ZERO, &FitConfig::default()));
+        assert_eq!(
+            fit,
+            fit_key_strip(&target, &refs, &mean, Vec3::ZERO, &FitConfig::default())
+        );
         // The base model's coefficients reproduce it.
         let base = blend(&refs, &mean, Vec3::ZERO, &Coefficients::of_model(5, 0));
         for k in 0..N_SAMPLES {

@@ -1,8 +1,8 @@
 //! Per-style data the suggestion pipeline reuses: mean shapes B_i of every blending basis (eq. 4),
-//! lengths, and R*-trees over the outer strips keyed by three of their samples, which give exact
-//! nearest-by-d_SM queries: the key distance is a lower bound of d_SM (d_SM = ΔL·d ≥ d ≥ the distance
-//! over any subset of samples), so candidates come out of the tree in an order that lets the search
-//! stop as soon as the bound passes the best exact distance.
+//! lengths, and R*-trees over the outer strips keyed by [`strip_key`], which give exact
+//! nearest-by-d_SM queries: the key distance is a lower bound of d_SM (d_SM = ΔL·d ≥ d ≥ key
+//! distance), so candidates come out of the tree in an order that lets the search stop as soon as
+//! the bound passes the best exact distance.
 
 use crate::db::{Database, Layer, Style};
 use crate::distance::distance_strip_strip_with_lengths;
@@ -10,16 +10,24 @@ use crate::strip::{Axis, N_SAMPLES, axis_length};
 use glam::Vec3;
 use rstar::{AABB, PointDistance, RTree, RTreeObject};
 
-/// Samples whose coordinates form a strip's key.
-const KEY_SAMPLES: [usize; 3] = [0, N_SAMPLES / 2, N_SAMPLES - 1];
+/// Samples per key group: the axis is split into three runs of ten samples.
+const GROUP: usize = N_SAMPLES / 3;
 
-/// The 9-dimensional key of an axis.
+/// The 9-dimensional key of an axis: for each of three runs of ten samples, √10 times their mean.
+/// By Cauchy–Schwarz, `Σ_{k∈run} |a_k − b_k|² ≥ 10 |mean_run(a) − mean_run(b)|²`, so the key
+/// distance never exceeds the point-wise distance d of equation 3, and it is tight for smooth strips.
 pub fn strip_key(axis: &Axis) -> [f32; 9] {
     let mut key = [0.0; 9];
-    for (slot, &k) in KEY_SAMPLES.iter().enumerate() {
-        key[slot * 3] = axis[k].x;
-        key[slot * 3 + 1] = axis[k].y;
-        key[slot * 3 + 2] = axis[k].z;
+    let scale = (GROUP as f32).sqrt() / GROUP as f32;
+    for g in 0..3 {
+        let mut sum = Vec3::ZERO;
+        for p in &axis[g * GROUP..(g + 1) * GROUP] {
+            sum += *p;
+        }
+        let m = sum * scale;
+        key[g * 3] = m.x;
+        key[g * 3 + 1] = m.y;
+        key[g * 3 + 2] = m.z;
     }
     key
 }
@@ -43,7 +51,11 @@ impl RTreeObject for KeyedStrip {
 
 impl PointDistance for KeyedStrip {
     fn distance_2(&self, point: &[f32; 9]) -> f32 {
-        self.key.iter().zip(point).map(|(a, b)| (a - b) * (a - b)).sum()
+        self.key
+            .iter()
+            .zip(point)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum()
     }
 }
 
@@ -73,6 +85,9 @@ pub struct PreparedStyle {
     pub outer_tree: RTree<KeyedStrip>,
     /// Outer strips of the base model only.
     pub base_tree: RTree<KeyedStrip>,
+    /// The first three key coordinates (the root run) of every outer strip of every model: a cheap
+    /// lower bound of the distance from a query to the whole style.
+    pub root_run_tree: RTree<[f32; 3]>,
 }
 
 impl PreparedStyle {
@@ -83,13 +98,21 @@ impl PreparedStyle {
         let means: Vec<Axis> = (0..n)
             .map(|i| {
                 std::array::from_fn(|k| {
-                    let sum: Vec3 = style.models.iter().map(|m| m[i][k]).fold(Vec3::ZERO, |a, b| a + b);
+                    let sum: Vec3 = style
+                        .models
+                        .iter()
+                        .map(|m| m[i][k])
+                        .fold(Vec3::ZERO, |a, b| a + b);
                     sum / n_models
                 })
             })
             .collect();
         let mean_lengths = means.iter().map(axis_length).collect();
-        let lengths = style.models.iter().map(|m| m.iter().map(axis_length).collect()).collect();
+        let lengths = style
+            .models
+            .iter()
+            .map(|m| m.iter().map(axis_length).collect())
+            .collect();
         let keyed = |models: &mut dyn Iterator<Item = (usize, &Vec<Axis>)>| {
             let mut items = Vec::new();
             for (j, model) in models {
@@ -107,6 +130,19 @@ impl PreparedStyle {
         };
         let outer_tree = keyed(&mut style.models.iter().enumerate());
         let base_tree = keyed(&mut style.models.iter().enumerate().take(1));
+        let mut runs: Vec<[f32; 3]> = outer_tree
+            .iter()
+            .map(|k| [k.key[0], k.key[1], k.key[2]])
+            .collect();
+        runs.sort_by(|a, b| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| x.total_cmp(y))
+                .find(|o| o.is_ne())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        runs.dedup();
+        let root_run_tree = RTree::bulk_load(runs);
         Self {
             style_index,
             means,
@@ -114,23 +150,68 @@ impl PreparedStyle {
             lengths,
             outer_tree,
             base_tree,
+            root_run_tree,
         }
     }
 
+    /// A lower bound of d_SM from `query` to every outer strip of the style: the distance of its root
+    /// run to the nearest root run (d_SM ≥ d ≥ key distance ≥ root-run distance).
+    pub fn lower_bound(&self, query: &Axis) -> f32 {
+        let key = strip_key(query);
+        self.root_run_tree
+            .nearest_neighbor_with_distance_2([key[0], key[1], key[2]])
+            .map_or(f32::INFINITY, |(_, d2)| d2.sqrt())
+    }
+
     /// Exact nearest outer strip to `query` by d_SM in `tree` (ties broken by model, then strip).
-    pub fn nearest(&self, style: &Style, tree: &RTree<KeyedStrip>, query: &Axis, query_length: f32) -> Option<Match> {
+    pub fn nearest(
+        &self,
+        style: &Style,
+        tree: &RTree<KeyedStrip>,
+        query: &Axis,
+        query_length: f32,
+    ) -> Option<Match> {
+        self.nearest_within(style, tree, query, query_length, f32::INFINITY)
+    }
+
+    /// [`PreparedStyle::nearest`] among the strips closer than `cap`; `None` if there is none. The
+    /// search stops as soon as the key distance reaches the best distance or the cap.
+    pub fn nearest_within(
+        &self,
+        style: &Style,
+        tree: &RTree<KeyedStrip>,
+        query: &Axis,
+        query_length: f32,
+        cap: f32,
+    ) -> Option<Match> {
         let mut best: Option<Match> = None;
         for (candidate, key_d2) in tree.nearest_neighbor_iter_with_distance_2(strip_key(query)) {
-            if let Some(b) = best
-                && key_d2.sqrt() > b.distance
-            {
+            let key_d = key_d2.sqrt();
+            if key_d >= cap || best.is_some_and(|b| key_d > b.distance) {
                 break;
             }
             let (j, i) = (candidate.model as usize, candidate.strip as usize);
-            let d = distance_strip_strip_with_lengths(query, query_length, &style.models[j][i], self.lengths[j][i]);
+            // d_SM ≥ ΔL · key distance: skip the exact distance when even that cannot win.
+            let length_factor = crate::distance::length_factor(query_length, self.lengths[j][i]);
+            if key_d * length_factor > best.map_or(cap, |b| b.distance.min(cap)) {
+                continue;
+            }
+            let d = distance_strip_strip_with_lengths(
+                query,
+                query_length,
+                &style.models[j][i],
+                self.lengths[j][i],
+            );
+            if d >= cap {
+                continue;
+            }
             let better = match best {
                 None => true,
-                Some(b) => d < b.distance || (d == b.distance && (candidate.model, candidate.strip) < (b.model, b.strip)),
+                Some(b) => {
+                    d < b.distance
+                        || (d == b.distance
+                            && (candidate.model, candidate.strip) < (b.model, b.strip))
+                }
             };
             if better {
                 best = Some(Match {
@@ -145,7 +226,13 @@ impl PreparedStyle {
 
     /// Exact nearest by brute force over the same strips as `tree` would hold (for tests and
     /// benchmarks against the tree).
-    pub fn nearest_brute_force(&self, style: &Style, base_only: bool, query: &Axis, query_length: f32) -> Option<Match> {
+    pub fn nearest_brute_force(
+        &self,
+        style: &Style,
+        base_only: bool,
+        query: &Axis,
+        query_length: f32,
+    ) -> Option<Match> {
         let mut best: Option<Match> = None;
         let n_models = if base_only { 1 } else { style.models.len() };
         for j in 0..n_models {
@@ -153,7 +240,12 @@ impl PreparedStyle {
                 if style.strips[i].layer != Layer::Outer {
                     continue;
                 }
-                let d = distance_strip_strip_with_lengths(query, query_length, &style.models[j][i], self.lengths[j][i]);
+                let d = distance_strip_strip_with_lengths(
+                    query,
+                    query_length,
+                    &style.models[j][i],
+                    self.lengths[j][i],
+                );
                 if best.is_none_or(|b| d < b.distance) {
                     best = Some(Match {
                         model: j as u32,
@@ -181,7 +273,12 @@ impl<'a> DbIndex<'a> {
     pub fn new(db: &'a Database) -> Self {
         Self {
             db,
-            styles: db.styles.iter().enumerate().map(|(k, s)| PreparedStyle::new(k, s)).collect(),
+            styles: db
+                .styles
+                .iter()
+                .enumerate()
+                .map(|(k, s)| PreparedStyle::new(k, s))
+                .collect(),
         }
     }
 }

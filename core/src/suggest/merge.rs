@@ -16,6 +16,9 @@ pub struct Occupancy {
     values: Vec<f32>,
 }
 
+/// The Gaussian kernel (σ = 0.7 cells) by squared neighbour offset 0..=3: exp(−d²/(2σ²)).
+const KERNEL: [f32; 4] = [1.0, 0.360_447_8, 0.129_922_6, 0.046_830_0];
+
 /// Occupancy above which a cell counts as occupied.
 pub const OCCUPIED: f32 = 0.25;
 
@@ -56,11 +59,13 @@ impl Occupancy {
                 for dy in -1i64..=1 {
                     for dx in -1i64..=1 {
                         let n = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
-                        if n.iter().zip(&self.dims).any(|(&v, &d)| v < 0 || v >= d as i64) {
+                        if n.iter()
+                            .zip(&self.dims)
+                            .any(|(&v, &d)| v < 0 || v >= d as i64)
+                        {
                             continue;
                         }
-                        let d2 = (dx * dx + dy * dy + dz * dz) as f32;
-                        let w = libm::expf(-d2 / (2.0 * 0.7 * 0.7));
+                        let w = KERNEL[(dx * dx + dy * dy + dz * dz) as usize];
                         let idx = self.index([n[0] as usize, n[1] as usize, n[2] as usize]);
                         self.values[idx] = self.values[idx].max(w);
                     }
@@ -73,7 +78,10 @@ impl Occupancy {
     pub fn occupied_fraction(&self, axis: &Axis) -> f32 {
         let occupied = axis
             .iter()
-            .filter(|p| self.cell_of(**p).is_some_and(|c| self.values[self.index(c)] > OCCUPIED))
+            .filter(|p| {
+                self.cell_of(**p)
+                    .is_some_and(|c| self.values[self.index(c)] > OCCUPIED)
+            })
             .count();
         occupied as f32 / axis.len() as f32
     }

@@ -136,10 +136,17 @@ impl<'a> Engine<'a> {
     }
 
     /// Classifies the latest guides.
-    pub fn classify(&self, guides: &[Strip], classifier: &dyn StyleClassifier) -> Result<Vec<StyleScore>> {
+    pub fn classify(
+        &self,
+        guides: &[Strip],
+        classifier: &dyn StyleClassifier,
+    ) -> Result<Vec<StyleScore>> {
         let used = self.latest(guides)?;
         let axes: Vec<Axis> = used.iter().map(|g| g.points).collect();
-        Ok(rank_styles(classifier.scores(&axes, &self.index), &self.index))
+        Ok(rank_styles(
+            classifier.scores(&axes, &self.index),
+            &self.index,
+        ))
     }
 
     fn latest<'g>(&self, guides: &'g [Strip]) -> Result<&'g [Strip]> {
@@ -153,7 +160,12 @@ impl<'a> Engine<'a> {
         for (i, g) in guides.iter().enumerate() {
             if let Some(k) = g.points.iter().position(|p| !p.is_finite()) {
                 let p = g.points[k];
-                return Err(CoreError::NonFinite { index: i * N_SAMPLES + k, x: p.x, y: p.y, z: p.z });
+                return Err(CoreError::NonFinite {
+                    index: i * N_SAMPLES + k,
+                    x: p.x,
+                    y: p.y,
+                    z: p.z,
+                });
             }
         }
         Ok(&guides[guides.len().saturating_sub(self.config.max_guides.max(1))..])
@@ -177,11 +189,17 @@ impl<'a> Engine<'a> {
                 .styles
                 .iter()
                 .position(|s| s.id == id)
-                .ok_or_else(|| CoreError::Unknown { what: "style", value: id.to_string() })?,
-            None => ranking.first().map(|s| s.style).ok_or_else(|| CoreError::Unknown {
-                what: "style",
-                value: "the classifier ranked no style".into(),
-            })?,
+                .ok_or_else(|| CoreError::Unknown {
+                    what: "style",
+                    value: id.to_string(),
+                })?,
+            None => ranking
+                .first()
+                .map(|s| s.style)
+                .ok_or_else(|| CoreError::Unknown {
+                    what: "style",
+                    value: "the classifier ranked no style".into(),
+                })?,
         };
         let mut suggestion = self.fit_style(style_index, used, accepted)?;
         suggestion.ranking = ranking;
@@ -190,11 +208,21 @@ impl<'a> Engine<'a> {
     }
 
     /// Matching, fitting, propagation, deformation, merging and collision for one style.
-    pub fn fit_style(&self, style_index: usize, guides: &[Strip], accepted: &[Strip]) -> Result<Suggestion> {
-        let style: &Style = self.index.db.styles.get(style_index).ok_or_else(|| CoreError::Unknown {
-            what: "style index",
-            value: style_index.to_string(),
-        })?;
+    pub fn fit_style(
+        &self,
+        style_index: usize,
+        guides: &[Strip],
+        accepted: &[Strip],
+    ) -> Result<Suggestion> {
+        let style: &Style =
+            self.index
+                .db
+                .styles
+                .get(style_index)
+                .ok_or_else(|| CoreError::Unknown {
+                    what: "style index",
+                    value: style_index.to_string(),
+                })?;
         let prepared = &self.index.styles[style_index];
         let n = style.n_strips();
         let n_models = style.models.len();
@@ -205,10 +233,15 @@ impl<'a> Engine<'a> {
         let mut default_fit = 0.0;
         for (g, guide) in guides.iter().enumerate() {
             let length = axis_length(&guide.points);
-            let Some(m) = prepared.nearest(style, &prepared.outer_tree, &guide.points, length) else {
-                return Err(CoreError::Unknown { what: "outer strip", value: format!("style {} has none", style.id) });
+            let Some(m) = prepared.nearest(style, &prepared.outer_tree, &guide.points, length)
+            else {
+                return Err(CoreError::Unknown {
+                    what: "outer strip",
+                    value: format!("style {} has none", style.id),
+                });
             };
-            if let Some(base) = prepared.nearest(style, &prepared.base_tree, &guide.points, length) {
+            if let Some(base) = prepared.nearest(style, &prepared.base_tree, &guide.points, length)
+            {
                 default_fit += mean_distance(&guide.points, &style.models[0][base.strip as usize]);
             }
             if let Some(existing) = key_fits.iter_mut().find(|k| k.strip == m.strip) {
@@ -228,7 +261,8 @@ impl<'a> Engine<'a> {
             });
         }
         default_fit /= guides.len() as f32;
-        let basis_models = |i: usize| -> Vec<&Axis> { style.models.iter().map(|m| &m[i]).collect() };
+        let basis_models =
+            |i: usize| -> Vec<&Axis> { style.models.iter().map(|m| &m[i]).collect() };
         for key in &mut key_fits {
             let i = key.strip as usize;
             key.coefficients = fit::fit_key_strip(
@@ -259,12 +293,18 @@ impl<'a> Engine<'a> {
                     .collect()
             })
             .collect();
-        let key_of: Vec<Option<usize>> = (0..n).map(|j| key_fits.iter().position(|k| k.strip as usize == j)).collect();
+        let key_of: Vec<Option<usize>> = (0..n)
+            .map(|j| key_fits.iter().position(|k| k.strip as usize == j))
+            .collect();
 
         // Coefficient propagation and blending.
         let base = Coefficients::of_model(n_models, 0);
         let mut blended: Vec<Axis> = Vec::with_capacity(n);
-        let mut coefficients = Coefficients { t: 0.0, alpha: vec![0.0; n_models], s: 0.0 };
+        let mut coefficients = Coefficients {
+            t: 0.0,
+            alpha: vec![0.0; n_models],
+            s: 0.0,
+        };
         for j in 0..n {
             let c = match key_of[j] {
                 Some(k) => &key_fits[k].coefficients,
@@ -292,7 +332,12 @@ impl<'a> Engine<'a> {
                     &coefficients
                 }
             };
-            blended.push(fit::blend(&basis_models(j), &prepared.means[j], style.strips[j].root, c));
+            blended.push(fit::blend(
+                &basis_models(j),
+                &prepared.means[j],
+                style.strips[j].root,
+                c,
+            ));
         }
 
         // Deformation toward the guides (eq. 8), propagated like the coefficients.
@@ -313,7 +358,8 @@ impl<'a> Engine<'a> {
                     }
                 }
                 None => {
-                    let total: f32 = default_weight + kernels.iter().map(|kern| kern[j]).sum::<f32>();
+                    let total: f32 =
+                        default_weight + kernels.iter().map(|kern| kern[j]).sum::<f32>();
                     for (kern, disp) in kernels.iter().zip(&displacements) {
                         let w = kern[j] / total;
                         if w < 1e-6 {
@@ -331,11 +377,17 @@ impl<'a> Engine<'a> {
         let keep: Vec<bool> = if accepted.is_empty() {
             vec![true; n]
         } else {
-            let mut occupancy = merge::Occupancy::around(&self.head.frame(), self.config.merge_cell_relative * self.head.frame().radius);
+            let mut occupancy = merge::Occupancy::around(
+                &self.head.frame(),
+                self.config.merge_cell_relative * self.head.frame().radius,
+            );
             for strip in accepted {
                 occupancy.add(&strip.points);
             }
-            deformed.iter().map(|axis| occupancy.occupied_fraction(axis) <= self.config.merge_threshold).collect()
+            deformed
+                .iter()
+                .map(|axis| occupancy.occupied_fraction(axis) <= self.config.merge_threshold)
+                .collect()
         };
 
         // Collision, then frames.

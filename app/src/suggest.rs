@@ -1,0 +1,193 @@
+//! The `suggest` and `bench suggest` commands: guides file in, fitted hairstyle out.
+
+use crate::export::write_meshes;
+use anyhow::{Context as _, Result};
+use hairbrush_core::brush::GuidesFile;
+use hairbrush_core::db::{Database, scalp};
+use hairbrush_core::head::Head;
+use hairbrush_core::rng::SplitMix64;
+use hairbrush_core::strip::Strip;
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use serde_json::json;
+use std::path::Path;
+use std::time::Instant;
+
+/// Largest guides file read, in bytes.
+pub const MAX_GUIDES_BYTES: u64 = 64 * 1024 * 1024;
+
+/// Reads and parses a guides file, with errors that name it.
+pub fn read_guides(path: &Path) -> Result<GuidesFile> {
+    let size = std::fs::metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    if size > MAX_GUIDES_BYTES {
+        anyhow::bail!(
+            "{} is {size} bytes; guides files are limited to {MAX_GUIDES_BYTES}",
+            path.display()
+        );
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    GuidesFile::from_json(&bytes).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Runs one suggestion and prints its JSON summary.
+pub fn run_suggest(
+    world: &crate::context::World,
+    guides_path: &Path,
+    style: Option<&str>,
+    out: Option<&Path>,
+    as_json: bool,
+) -> Result<()> {
+    let guides = read_guides(guides_path)?;
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let t0 = Instant::now();
+    let strips = guides.strips(&world.head)?;
+    let suggestion = engine.suggest(&strips, &[], &NearestStripBaseline, style)?;
+    let mesh = suggestion.mesh(engine.config.n_cross)?;
+    let latency_us = t0.elapsed().as_secs_f64() * 1e6;
+    let top5: Vec<&str> = suggestion
+        .ranking
+        .iter()
+        .take(5)
+        .map(|s| world.db.styles[s.style].id.as_str())
+        .collect();
+    let summary = json!({
+        "style": suggestion.style_id,
+        "top5": top5,
+        "n_strips": suggestion.strips.len(),
+        "guide_fit": suggestion.guide_fit,
+        "default_fit": suggestion.default_fit,
+        "inside_head": suggestion.inside_head,
+        "latency_us": latency_us,
+        "n_guides": strips.len(),
+        "removed_by_merge": suggestion.removed_by_merge,
+        "classifier": suggestion.classifier,
+        "mesh_hash": mesh.digest_hex(),
+    });
+    if let Some(out) = out {
+        let export = hairbrush_core::mesh::mesh_strips(
+            &suggestion.strips,
+            crate::export::EXPORT_CROSS_VERTICES,
+        )?;
+        write_meshes(out, &export, None)?;
+    }
+    if as_json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}
+
+/// Guides for benchmarks: `k` outer strips of model 3 of a style, spread over its clusters, jittered.
+pub fn bench_guides(style: &hairbrush_core::db::Style, k: usize, seed: u64) -> Vec<Strip> {
+    let mut rng = SplitMix64::new(seed);
+    let outer: Vec<usize> = (0..style.n_strips())
+        .filter(|&i| style.strips[i].layer == hairbrush_core::db::Layer::Outer)
+        .collect();
+    let model = 3.min(style.models.len() - 1);
+    (0..k)
+        .map(|g| {
+            let i = outer[(g * outer.len()) / k.max(1) % outer.len()];
+            let mut axis = style.models[model][i];
+            for p in axis.iter_mut().skip(1) {
+                *p += hairbrush_core::glam::Vec3::new(
+                    rng.range(-0.01, 0.01),
+                    rng.range(-0.01, 0.01),
+                    rng.range(-0.01, 0.01),
+                );
+            }
+            Strip::from_axis(axis, style.strips[i].style, style.strips[i].root_normal)
+        })
+        .collect()
+}
+
+/// `bench suggest`: the whole suggestion (classification over the database, matching, fitting,
+/// propagation, deformation, merging, collision, meshes) for a style of `n_strips` strips.
+pub fn run_bench(
+    head: &Head,
+    db: &Database,
+    n_strips: usize,
+    n_guides: usize,
+    runs: usize,
+) -> Result<serde_json::Value> {
+    let spec = scalp::specs()
+        .into_iter()
+        .find(|s| s.id == "medium-left")
+        .context("bench style spec")?;
+    let sized = scalp::generate_sized(head, &spec, 77, Some(n_strips))?;
+    let mut db = db.clone();
+    let id = "scalp-medium-left".to_string();
+    let slot = db
+        .styles
+        .iter()
+        .position(|s| s.id == id)
+        .context("bench style")?;
+    let mut sized = sized;
+    sized.clusters = hairbrush_core::db::cluster::representative_clusters(&sized);
+    db.styles[slot] = sized;
+    let engine = Engine::new(head, &db, SuggestConfig::default());
+    let guides = bench_guides(&db.styles[slot], n_guides, 5);
+    // Half of the accepted hair of another style, so that merging has work to do.
+    let accepted: Vec<Strip> = db
+        .style("scalp-short-right")?
+        .strips(head, 0, hairbrush_core::db::Curl::Straight)?
+        .into_iter()
+        .step_by(2)
+        .collect();
+    let mut times = Vec::with_capacity(runs);
+    let mut hash = String::new();
+    for _ in 0..runs.max(1) {
+        let t0 = Instant::now();
+        let s = engine.suggest(&guides, &accepted, &NearestStripBaseline, Some(&id))?;
+        let mesh = s.mesh(engine.config.n_cross)?;
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+        if hash.is_empty() {
+            hash = mesh.digest_hex();
+        }
+    }
+    // Where the time goes: the stages timed on their own (medians of 50 runs each).
+    let median = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        let mut t = Vec::with_capacity(50);
+        for _ in 0..50 {
+            let t0 = Instant::now();
+            f()?;
+            t.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        t.sort_by(f64::total_cmp);
+        Ok(t[t.len() / 2])
+    };
+    let classify_us = median(&mut || {
+        engine
+            .classify(&guides, &NearestStripBaseline)
+            .map(|_| ())
+            .map_err(Into::into)
+    })?;
+    let fit_us = median(&mut || {
+        engine
+            .fit_style(slot, &guides, &[])
+            .map(|_| ())
+            .map_err(Into::into)
+    })?;
+    let fit_merge_us = median(&mut || {
+        engine
+            .fit_style(slot, &guides, &accepted)
+            .map(|_| ())
+            .map_err(Into::into)
+    })?;
+    let fitted = engine.fit_style(slot, &guides, &accepted)?;
+    let mesh_us = median(&mut || {
+        fitted
+            .mesh(engine.config.n_cross)
+            .map(|_| ())
+            .map_err(Into::into)
+    })?;
+    times.sort_by(f64::total_cmp);
+    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    Ok(json!({
+        "p50_us": pick(0.5), "p99_us": pick(0.99), "n": times.len(),
+        "n_strips": n_strips, "n_guides": n_guides, "min_us": times[0], "max_us": times[times.len() - 1],
+        "stages_p50_us": {"classify": classify_us, "fit_propagate_deform_collide": fit_us, "merge_extra": fit_merge_us - fit_us, "mesh": mesh_us},
+        "mesh_hash": hash
+    }))
+}
