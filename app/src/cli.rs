@@ -107,6 +107,9 @@ pub enum DbAction {
         /// Database seed.
         #[arg(long, default_value_t = DEFAULT_SEED)]
         seed: u64,
+        /// Worker threads for generation (default: all cores); the result is identical for any count.
+        #[arg(long)]
+        threads: Option<usize>,
     },
 }
 
@@ -149,7 +152,11 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
     match cli.command {
         Command::Db { action } => match action {
             DbAction::List { json, seed } => db_list(seed, json),
-            DbAction::Info { json, seed } => db_info(seed, json),
+            DbAction::Info {
+                json,
+                seed,
+                threads,
+            } => db_info(seed, json, threads),
         },
         Command::Export(args) => export(&args),
         Command::Demo { out, seed } => demo(&out, seed),
@@ -233,8 +240,8 @@ fn db_list(seed: u64, as_json: bool) -> Result<()> {
     Ok(())
 }
 
-fn db_info(seed: u64, as_json: bool) -> Result<()> {
-    let world = World::load(seed)?;
+fn db_info(seed: u64, as_json: bool, threads: Option<usize>) -> Result<()> {
+    let world = World::load_with_threads(seed, threads)?;
     let db = &world.db;
     let n_strips: usize = db.styles.iter().map(|s| s.n_strips()).sum();
     let n_models: usize = db.styles.iter().map(|s| s.models.len()).sum();
@@ -255,6 +262,7 @@ fn db_info(seed: u64, as_json: bool) -> Result<()> {
         "generate_ms": world.db_ms,
         "level_set_dims": world.head.level_set().dims(),
         "level_set_cell": world.head.level_set().cell(),
+        "threads": threads.unwrap_or_else(|| crate::context::ThreadRunner::default().threads),
     });
     if as_json {
         println!("{}", serde_json::to_string_pretty(&info)?);

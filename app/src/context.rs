@@ -88,11 +88,20 @@ impl JobRunner for ThreadRunner {
 impl World {
     /// The default head (MakeHuman hm08) and the database for `seed`.
     pub fn load(seed: u64) -> Result<Self> {
+        Self::load_with_threads(seed, None)
+    }
+
+    /// [`World::load`] with a given number of generator threads (all cores when `None`).
+    pub fn load_with_threads(seed: u64, threads: Option<usize>) -> Result<Self> {
+        let runner = match threads {
+            Some(n) => ThreadRunner { threads: n.max(1) },
+            None => ThreadRunner::default(),
+        };
         let t0 = Instant::now();
         let head = Head::hm08().context("loading the default hm08 head")?;
         let head_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
-        let db = Database::generate_with(&head, seed, &ThreadRunner::default())
+        let db = Database::generate_with(&head, seed, &runner)
             .context("generating the hairstyle database")?;
         let db_ms = t1.elapsed().as_secs_f64() * 1e3;
         Ok(Self {

@@ -221,3 +221,146 @@ fn demo_writes_valid_files() {
     validate_gltf(&glbs);
     assert!(dir.join("scalp-medium-middle.obj").exists());
 }
+
+/// A guides file drawn from one model of a style (a few outer strips), as JSON.
+fn guides_json(style_id: &str, model: usize, n: usize) -> String {
+    let head = hairbrush_core::head::Head::hm08().expect("head");
+    let style = hairbrush_core::db::Database::generate_style(
+        &head,
+        hairbrush_core::db::DEFAULT_SEED,
+        style_id,
+    )
+    .expect("style");
+    let strokes: Vec<serde_json::Value> = style
+        .clusters
+        .iter()
+        .take(n)
+        .map(|c| {
+            let axis = style.models[model][c[0] as usize];
+            let points: Vec<[f32; 3]> = axis.iter().map(|p| p.to_array()).collect();
+            serde_json::json!({"brush": "free", "mirror": false, "points": points})
+        })
+        .collect();
+    serde_json::json!({ "strokes": strokes }).to_string()
+}
+
+#[test]
+fn suggest_prints_the_documented_json_and_writes_valid_meshes() {
+    let dir = temp_dir("suggest");
+    let guides = dir.join("guides.json");
+    std::fs::write(&guides, guides_json("scalp-long-ponytail-high", 6, 4)).expect("write guides");
+    let out_glb = dir.join("suggestion.glb");
+    let args = [
+        "suggest",
+        "--guides",
+        &guides.to_string_lossy(),
+        "--out",
+        &out_glb.to_string_lossy(),
+        "--json",
+    ];
+    let run = hairbrush(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&run.stdout).expect("one JSON object");
+    assert!(report["style"].is_string());
+    let top5 = report["top5"].as_array().expect("top5");
+    assert_eq!(top5.len(), 5);
+    assert!(
+        top5.iter().any(|s| s == "scalp-long-ponytail-high"),
+        "{report}"
+    );
+    assert!(report["n_strips"].as_u64() > Some(100));
+    assert_eq!(report["inside_head"], 0);
+    let (fit, default) = (
+        report["guide_fit"].as_f64().unwrap_or(1.0),
+        report["default_fit"].as_f64().unwrap_or(0.0),
+    );
+    assert!(fit < default, "{report}");
+    assert!(report["latency_us"].as_f64() > Some(0.0));
+    validate_gltf(&[out_glb.clone()]);
+    // Deterministic: the same guides give the same meshes.
+    let again = hairbrush(&args);
+    let again: serde_json::Value = serde_json::from_slice(&again.stdout).expect("json");
+    assert_eq!(report["mesh_hash"], again["mesh_hash"]);
+    // A forced style is used as given.
+    let forced = hairbrush(&[
+        "suggest",
+        "--guides",
+        &guides.to_string_lossy(),
+        "--style",
+        "scalp-long-braid",
+        "--json",
+    ]);
+    let forced: serde_json::Value = serde_json::from_slice(&forced.stdout).expect("json");
+    assert_eq!(forced["style"], "scalp-long-braid");
+}
+
+#[test]
+fn suggest_rejects_bad_guides_clearly() {
+    let dir = temp_dir("bad-guides");
+    let cases = [
+        ("garbage", "{ not json", "not a guides file"),
+        ("empty", r#"{"strokes": []}"#, "1 to 10,000 strokes"),
+        (
+            "overflow",
+            r#"{"strokes": [{"brush": "free", "mirror": false, "points": [[0,8,0],[1e999,8,0]]}]}"#,
+            "not a guides file",
+        ),
+        (
+            "one point",
+            r#"{"strokes": [{"brush": "free", "mirror": false, "points": [[0,8,0]]}]}"#,
+            "between 2 and",
+        ),
+        (
+            "zero length",
+            r#"{"strokes": [{"brush": "free", "mirror": false, "points": [[0,8,0],[0,8,0]]}]}"#,
+            "degenerate",
+        ),
+        (
+            "far away",
+            r#"{"strokes": [{"brush": "free", "mirror": false, "points": [[0,8,0],[1e7,8,0]]}]}"#,
+            "rejected",
+        ),
+        (
+            "unknown brush",
+            r#"{"strokes": [{"brush": "paint", "mirror": false, "points": [[0,8,0],[0,7,0]]}]}"#,
+            "not a guides file",
+        ),
+    ];
+    for (name, text, needle) in cases {
+        let path = dir.join(format!("{}.json", name.replace(' ', "-")));
+        std::fs::write(&path, text).expect("write");
+        let out = hairbrush(&["suggest", "--guides", &path.to_string_lossy(), "--json"]);
+        assert!(!out.status.success(), "{name} should fail");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(needle) && stderr.contains(&*path.to_string_lossy()),
+            "{name}: {stderr}"
+        );
+    }
+    let missing = hairbrush(&["suggest", "--guides", "/nonexistent/guides.json"]);
+    assert!(!missing.status.success());
+}
+
+#[test]
+fn bench_suggest_reports_percentiles() {
+    let out = hairbrush(&[
+        "bench", "suggest", "--strips", "250", "--guides", "3", "--runs", "5", "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    assert_eq!(report["n"], 5);
+    let (p50, p99) = (
+        report["p50_us"].as_f64().unwrap_or(-1.0),
+        report["p99_us"].as_f64().unwrap_or(-1.0),
+    );
+    assert!(p50 > 0.0 && p99 >= p50, "{report}");
+    assert_eq!(report["n_strips"], 250);
+}

@@ -215,8 +215,9 @@ impl LevelSet {
                             normals[slot] = surface.pseudonormal(t as usize, Feature::Face);
                         }
                     }
-                    thin[node(i, j, k)] =
-                        (0..8).any(|a| (a + 1..8).any(|b| normals[a].dot(normals[b]) < 0.5));
+                    // The lowest layers touch the open neck cut, where signs are unreliable too.
+                    thin[node(i, j, k)] = j < 4
+                        || (0..8).any(|a| (a + 1..8).any(|b| normals[a].dot(normals[b]) < 0.5));
                 }
             }
         }
@@ -371,11 +372,12 @@ impl LevelSet {
     /// memory read.
     pub fn lower_bound(&self, p: Vec3) -> f32 {
         let upper = self.upper();
-        let clamped = p.clamp(self.origin, upper);
-        let mut out = p - clamped;
-        if out.y < 0.0 {
-            out.y = 0.0;
+        if p.y < self.origin.y + 4.0 * self.cell {
+            // Near and under the neck cut the nodes are not trusted (see `thin`).
+            return f32::NEG_INFINITY;
         }
+        let clamped = p.clamp(self.origin, upper);
+        let out = p - clamped;
         let local = (clamped - self.origin) * (1.0 / self.cell) + Vec3::splat(0.5);
         let i = (local.x as usize).min(self.dims[0] - 1);
         let j = (local.y as usize).min(self.dims[1] - 1);
@@ -389,8 +391,12 @@ impl LevelSet {
     /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
     pub fn is_thin(&self, p: Vec3) -> bool {
         let local = (p - self.origin) * (1.0 / self.cell);
-        if !local.is_finite() || local.min_element() < 0.0 {
+        if !local.is_finite() || local.x < 0.0 || local.z < 0.0 {
             return false;
+        }
+        if local.y < 4.0 {
+            // At and under the neck cut (see `thin`).
+            return true;
         }
         let (i, j, k) = (local.x as usize, local.y as usize, local.z as usize);
         if i + 1 >= self.dims[0] || j + 1 >= self.dims[1] || k + 1 >= self.dims[2] {
@@ -408,13 +414,24 @@ impl LevelSet {
     /// (a few fixed Newton steps, so the cost and the result are deterministic).
     pub fn push_out(&self, p: Vec3, clearance: f32) -> Vec3 {
         let mut q = p;
-        for _ in 0..8 {
+        let below = self.is_below(p);
+        for _ in 0..if below { 24 } else { 8 } {
             let (d, g) = self.sample(q);
             if d >= clearance {
                 break;
             }
             let length = g.length();
-            let n = if length > 1e-6 {
+            let n = if below && length < 0.25 {
+                // Under the neck cut only horizontal moves help; where the extruded field is flat,
+                // move away from the grid's vertical axis, which always leaves the cross-section.
+                let centre = (self.origin + self.upper()) * 0.5;
+                let radial = Vec3::new(q.x - centre.x, 0.0, q.z - centre.z).normalize_or_zero();
+                if radial == Vec3::ZERO {
+                    Vec3::Z
+                } else {
+                    radial
+                }
+            } else if length > 1e-6 {
                 g / length
             } else {
                 self.fallback_outward(q, d)

@@ -115,7 +115,7 @@ pub fn apply_curl(
     }
     let mut out = resample_axis(&fine).unwrap_or(*axis);
     for p in out.iter_mut().skip(1) {
-        *p = head.push_out_fast(*p, clearance);
+        *p = head.resolve_collision(*p, clearance).0;
     }
     out
 }

@@ -515,7 +515,7 @@ fn plan_for(
 pub(crate) fn finish_axis(head: &Head, path: &[Vec3], clearance: f32) -> Result<Axis> {
     let mut axis = resample_axis(path)?;
     for p in axis.iter_mut().skip(1) {
-        *p = head.push_out_fast(*p, clearance);
+        *p = head.resolve_collision(*p, clearance).0;
     }
     if axis.iter().any(|p| !p.is_finite()) {
         return Err(CoreError::Head(

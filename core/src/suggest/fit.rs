@@ -99,24 +99,34 @@ impl Problem<'_> {
         (t, e.into_iter().map(|v| v / sum).collect(), s)
     }
 
-    /// Residual r_k = target_k − t Σ α d_k − s B'_k, and the blended displacement A_k = Σ α d_k.
-    fn residual(&self, t: f64, alpha: &[f64], s: f64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let n = self.target.len();
-        let mut r = vec![[0.0; 3]; n];
-        let mut a = vec![[0.0; 3]; n];
-        for k in 0..n {
-            for c in 0..3 {
-                let mut mix = 0.0;
-                for (d, w) in self.displacements.iter().zip(alpha) {
-                    mix += w * d[k][c];
+    /// Residual r_k = target_k − t Σ α d_k − s B'_k, and the blended displacement A_k = Σ α d_k
+    /// (fixed-size: no allocation in the solver's inner loop).
+    fn residual(
+        &self,
+        t: f64,
+        alpha: &[f64],
+        s: f64,
+    ) -> ([[f64; 3]; FIT_SAMPLES], [[f64; 3]; FIT_SAMPLES]) {
+        let mut r = [[0.0; 3]; FIT_SAMPLES];
+        let mut a = [[0.0; 3]; FIT_SAMPLES];
+        for (d, w) in self.displacements.iter().zip(alpha) {
+            for k in 0..FIT_SAMPLES {
+                for c in 0..3 {
+                    a[k][c] += w * d[k][c];
                 }
-                a[k][c] = mix;
-                r[k][c] = self.target[k][c] - t * mix - s * self.mean_rel[k][c];
+            }
+        }
+        for k in 0..FIT_SAMPLES {
+            for c in 0..3 {
+                r[k][c] = self.target[k][c] - t * a[k][c] - s * self.mean_rel[k][c];
             }
         }
         (r, a)
     }
 }
+
+/// Samples that enter the fit: all but the (fixed) root.
+const FIT_SAMPLES: usize = N_SAMPLES - 1;
 
 impl CostFunction for Problem<'_> {
     type Param = Vec<f64>;

@@ -1,0 +1,124 @@
+//! Criterion benchmarks of the pipeline: database generation, nearest-strip matching (R*-tree
+//! against brute force, side by side), and the whole suggestion as the style grows from 250 to 2,000
+//! strips (classification, matching, fitting, propagation, deformation, merging, collision, meshes),
+//! plus the fitting stage alone. Run with `cargo bench -p hairbrush-core --bench pipeline`.
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+use hairbrush_core::head::Head;
+use hairbrush_core::strip::{Strip, axis_length};
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use std::hint::black_box;
+
+fn guides_of(style: &hairbrush_core::db::Style, k: usize) -> Vec<Strip> {
+    let outer: Vec<usize> = (0..style.n_strips())
+        .filter(|&i| style.strips[i].layer == Layer::Outer)
+        .collect();
+    (0..k)
+        .map(|g| {
+            let i = outer[g * outer.len() / k];
+            Strip::from_axis(
+                style.models[3][i],
+                style.strips[i].style,
+                style.strips[i].root_normal,
+            )
+        })
+        .collect()
+}
+
+fn benches(c: &mut Criterion) {
+    let head = Head::hm08().expect("head");
+    let db = Database::generate(&head, DEFAULT_SEED).expect("db");
+
+    let mut group = c.benchmark_group("database");
+    group.sample_size(10);
+    group.bench_function("generate_one_style_long_middle", |b| {
+        b.iter(|| {
+            Database::generate_style(&head, DEFAULT_SEED, "scalp-long-middle").expect("style")
+        })
+    });
+    group.finish();
+
+    let engine = Engine::new(&head, &db, SuggestConfig::default());
+    let mut group = c.benchmark_group("matching");
+    let style_index = db
+        .styles
+        .iter()
+        .position(|s| s.id == "scalp-medium-left")
+        .expect("style");
+    let style = &db.styles[style_index];
+    let prepared = &engine.index.styles[style_index];
+    let queries: Vec<_> = guides_of(style, 6)
+        .into_iter()
+        .map(|g| (g.points, axis_length(&g.points)))
+        .collect();
+    group.throughput(Throughput::Elements(queries.len() as u64));
+    group.bench_function("rstar_exact", |b| {
+        b.iter(|| {
+            for (q, l) in &queries {
+                black_box(prepared.nearest(style, &prepared.outer_tree, q, *l));
+            }
+        })
+    });
+    group.bench_function("brute_force", |b| {
+        b.iter(|| {
+            for (q, l) in &queries {
+                black_box(prepared.nearest_brute_force(style, false, q, *l));
+            }
+        })
+    });
+    group.finish();
+
+    let spec = scalp::specs()
+        .into_iter()
+        .find(|s| s.id == "medium-left")
+        .expect("spec");
+    let accepted: Vec<Strip> = db
+        .style("scalp-short-right")
+        .expect("style")
+        .strips(&head, 0, Curl::Straight)
+        .expect("strips")
+        .into_iter()
+        .step_by(2)
+        .collect();
+    let mut group = c.benchmark_group("suggest");
+    group.sample_size(30);
+    for n in [250usize, 500, 1000, 2000] {
+        let mut sized = scalp::generate_sized(&head, &spec, 77, Some(n)).expect("sized");
+        sized.clusters = cluster::representative_clusters(&sized);
+        let mut db_n = db.clone();
+        db_n.styles[style_index] = sized;
+        let engine = Engine::new(&head, &db_n, SuggestConfig::default());
+        let guides = guides_of(&db_n.styles[style_index], 6);
+        group.throughput(Throughput::Elements(n as u64));
+        group.bench_with_input(BenchmarkId::new("whole", n), &n, |b, _| {
+            b.iter(|| {
+                let s = engine
+                    .suggest(
+                        &guides,
+                        &accepted,
+                        &NearestStripBaseline,
+                        Some("scalp-medium-left"),
+                    )
+                    .expect("suggests");
+                black_box(s.mesh(engine.config.n_cross).expect("mesh"))
+            })
+        });
+        group.bench_with_input(BenchmarkId::new("fit_only", n), &n, |b, _| {
+            b.iter(|| {
+                black_box(
+                    engine
+                        .fit_style(style_index, &guides, &accepted)
+                        .expect("fits"),
+                )
+            })
+        });
+    }
+    group.bench_function("classify_baseline", |b| {
+        b.iter(|| black_box(engine.classify(&guides_of(style, 6), &NearestStripBaseline)))
+    });
+    group.finish();
+}
+
+criterion_group!(pipeline, benches);
+criterion_main!(pipeline);
