@@ -280,7 +280,7 @@ fn suggest_prints_the_documented_json_and_writes_valid_meshes() {
     );
     assert!(fit < default, "{report}");
     assert!(report["latency_us"].as_f64() > Some(0.0));
-    validate_gltf(&[out_glb.clone()]);
+    validate_gltf(std::slice::from_ref(&out_glb));
     // Deterministic: the same guides give the same meshes.
     let again = hairbrush(&args);
     let again: serde_json::Value = serde_json::from_slice(&again.stdout).expect("json");
