@@ -273,19 +273,7 @@ impl LevelSet {
         let nxy = self.dims[0] * self.dims[1];
         let base = i0[0] + nx * i0[1] + nxy * i0[2];
         let mut out = [UNSET; 8];
-        for (slot, (di, dj, dk)) in [
-            (0, 0, 0),
-            (1, 0, 0),
-            (0, 1, 0),
-            (1, 1, 0),
-            (0, 0, 1),
-            (1, 0, 1),
-            (0, 1, 1),
-            (1, 1, 1),
-        ]
-        .into_iter()
-        .enumerate()
-        {
+        for (slot, (di, dj, dk)) in CORNERS.into_iter().enumerate() {
             out[slot] = self.nearest_triangle[base + di + nx * dj + nxy * dk];
         }
         out.sort_unstable();
