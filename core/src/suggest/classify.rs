@@ -1,6 +1,6 @@
 //! Hairstyle classification: the trait the strip-pair network plugs into, and the built-in
-//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip
-//! among the style's models).
+//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip,
+//! represented by its mean shape over the style's models).
 
 use super::index::DbIndex;
 use crate::strip::{Axis, axis_length};
@@ -49,11 +49,12 @@ fn round_score(x: f32) -> f32 {
     libm::roundf(x * scale) / scale
 }
 
-/// The baseline: for each style, the sum over guides of d_SM to the nearest outer strip of any of its
-/// models (base or variation); the score is the negated sum.
+/// The baseline: for each style, the sum over guides of d_SM to the nearest of its outer blending
+/// bases (the mean shape of each outer strip over the style's models, which stands for the strip and
+/// all its variations); the score is the negated sum.
 ///
-/// Best-first branch and bound: every style first gets a cheap lower bound of its total (from the
-/// root runs of its strips, [`super::index::PreparedStyle::lower_bound`]); styles are then scored
+/// Best-first branch and bound: every style first gets a cheap lower bound of its total (the key
+/// distance to its nearest key, [`super::index::PreparedStyle::lower_bound`]); styles are then scored
 /// exactly in increasing order of that bound, each search capped by the fifth best total found so
 /// far, and scoring stops once a bound reaches it. The top five are exact; every other style is
 /// ranked by a lower bound of its total that is still worse than all of them. Deterministic.
@@ -70,23 +71,18 @@ impl StyleClassifier for NearestStripBaseline {
 
     fn scores(&self, guides: &[Axis], index: &DbIndex<'_>) -> Vec<StyleScore> {
         let lengths: Vec<f32> = guides.iter().map(axis_length).collect();
+        let keys: Vec<[f32; 9]> = guides.iter().map(super::index::strip_key).collect();
         let mut order: Vec<(f32, usize)> = index
             .styles
             .iter()
             .enumerate()
-            .map(|(k, prepared)| {
-                (
-                    guides.iter().map(|g| prepared.lower_bound(g)).sum::<f32>(),
-                    k,
-                )
-            })
+            .map(|(k, prepared)| (keys.iter().map(|key| prepared.mean_key_lower_bound(key)).sum::<f32>(), k))
             .collect();
         order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut exact_totals: Vec<f32> = Vec::new();
         let mut out = Vec::with_capacity(index.styles.len());
         for (bound, k) in order {
             let prepared = &index.styles[k];
-            let style = &index.db.styles[prepared.style_index];
             let threshold = if exact_totals.len() >= EXACT_TOP {
                 exact_totals[EXACT_TOP - 1]
             } else {
@@ -102,7 +98,7 @@ impl StyleClassifier for NearestStripBaseline {
             let mut total = 0.0f32;
             let mut complete = true;
             for (g, &l) in guides.iter().zip(&lengths) {
-                match prepared.nearest_within(style, &prepared.outer_tree, g, l, threshold - total)
+                match prepared.nearest_mean_within(g, l, threshold - total)
                 {
                     Some(m) => total += m.distance,
                     None => {

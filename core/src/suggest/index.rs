@@ -32,6 +32,16 @@ pub fn strip_key(axis: &Axis) -> [f32; 9] {
     key
 }
 
+/// Squared distance between two keys.
+fn key_distance2(a: &[f32; 9], b: &[f32; 9]) -> f32 {
+    let mut sum = 0.0;
+    for k in 0..9 {
+        let d = a[k] - b[k];
+        sum += d * d;
+    }
+    sum
+}
+
 /// One strip of one model in a key tree.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeyedStrip {
@@ -85,9 +95,13 @@ pub struct PreparedStyle {
     pub outer_tree: RTree<KeyedStrip>,
     /// Outer strips of the base model only.
     pub base_tree: RTree<KeyedStrip>,
-    /// The first three key coordinates (the root run) of every outer strip of every model: a cheap
-    /// lower bound of the distance from a query to the whole style.
-    pub root_run_tree: RTree<[f32; 3]>,
+    /// Mean shapes of the outer strips (`model` is `u32::MAX`): one entry per blending basis.
+    pub mean_tree: RTree<KeyedStrip>,
+    /// The keys of the outer mean shapes, flat, and the strip each belongs to: a linear scan of a few
+    /// hundred 9-D keys is faster than a tree walk in nine dimensions.
+    pub mean_keys: Vec<[f32; 9]>,
+    /// Strip index of each entry of `mean_keys`.
+    pub mean_key_strips: Vec<u32>,
 }
 
 impl PreparedStyle {
@@ -130,19 +144,14 @@ impl PreparedStyle {
         };
         let outer_tree = keyed(&mut style.models.iter().enumerate());
         let base_tree = keyed(&mut style.models.iter().enumerate().take(1));
-        let mut runs: Vec<[f32; 3]> = outer_tree
-            .iter()
-            .map(|k| [k.key[0], k.key[1], k.key[2]])
-            .collect();
-        runs.sort_by(|a, b| {
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| x.total_cmp(y))
-                .find(|o| o.is_ne())
-                .unwrap_or(std::cmp::Ordering::Equal)
-        });
-        runs.dedup();
-        let root_run_tree = RTree::bulk_load(runs);
+        let mean_tree = RTree::bulk_load(
+            (0..n)
+                .filter(|&i| style.strips[i].layer == Layer::Outer)
+                .map(|i| KeyedStrip { key: strip_key(&means[i]), model: u32::MAX, strip: i as u32 })
+                .collect(),
+        );
+        let mean_key_strips: Vec<u32> = (0..n).filter(|&i| style.strips[i].layer == Layer::Outer).map(|i| i as u32).collect();
+        let mean_keys = mean_key_strips.iter().map(|&i| strip_key(&means[i as usize])).collect();
         Self {
             style_index,
             means,
@@ -150,16 +159,47 @@ impl PreparedStyle {
             lengths,
             outer_tree,
             base_tree,
-            root_run_tree,
+            mean_tree,
+            mean_keys,
+            mean_key_strips,
         }
     }
 
-    /// A lower bound of d_SM from `query` to every outer strip of the style: the distance of its root
-    /// run to the nearest root run (d_SM ≥ d ≥ key distance ≥ root-run distance).
-    pub fn lower_bound(&self, query: &Axis) -> f32 {
+    /// The smallest key distance from `key` to the outer mean shapes: a lower bound of d_SM from the
+    /// query to any of them.
+    pub fn mean_key_lower_bound(&self, key: &[f32; 9]) -> f32 {
+        self.mean_keys.iter().map(|k| key_distance2(k, key)).fold(f32::INFINITY, f32::min).sqrt()
+    }
+
+    /// Exact nearest outer mean shape to `query` by d_SM among those closer than `cap`, by filter and
+    /// refine over the flat keys: exact distances only where ΔL × key distance can still win.
+    pub fn nearest_mean_within(&self, query: &Axis, query_length: f32, cap: f32) -> Option<Match> {
         let key = strip_key(query);
-        self.root_run_tree
-            .nearest_neighbor_with_distance_2([key[0], key[1], key[2]])
+        let mut best: Option<Match> = None;
+        let mut bound = cap;
+        for (k, &i) in self.mean_keys.iter().zip(&self.mean_key_strips) {
+            let key_d = key_distance2(k, &key).sqrt();
+            if key_d >= bound {
+                continue;
+            }
+            let length = self.mean_lengths[i as usize];
+            if key_d * crate::distance::length_factor(query_length, length) >= bound {
+                continue;
+            }
+            let d = distance_strip_strip_with_lengths(query, query_length, &self.means[i as usize], length);
+            if d < bound {
+                bound = d;
+                best = Some(Match { model: u32::MAX, strip: i, distance: d });
+            }
+        }
+        best
+    }
+
+    /// A lower bound of d_SM from `query` to every entry of `tree`: the key distance to the nearest
+    /// key (d_SM ≥ d ≥ key distance). One nearest-neighbour query, no exact distances.
+    pub fn lower_bound(&self, tree: &RTree<KeyedStrip>, query: &Axis) -> f32 {
+        tree
+            .nearest_neighbor_with_distance_2(strip_key(query))
             .map_or(f32::INFINITY, |(_, d2)| d2.sqrt())
     }
 
@@ -191,17 +231,17 @@ impl PreparedStyle {
                 break;
             }
             let (j, i) = (candidate.model as usize, candidate.strip as usize);
+            let (axis, length) = if candidate.model == u32::MAX {
+                (&self.means[i], self.mean_lengths[i])
+            } else {
+                (&style.models[j][i], self.lengths[j][i])
+            };
             // d_SM ≥ ΔL · key distance: skip the exact distance when even that cannot win.
-            let length_factor = crate::distance::length_factor(query_length, self.lengths[j][i]);
+            let length_factor = crate::distance::length_factor(query_length, length);
             if key_d * length_factor > best.map_or(cap, |b| b.distance.min(cap)) {
                 continue;
             }
-            let d = distance_strip_strip_with_lengths(
-                query,
-                query_length,
-                &style.models[j][i],
-                self.lengths[j][i],
-            );
+            let d = distance_strip_strip_with_lengths(query, query_length, axis, length);
             if d >= cap {
                 continue;
             }
