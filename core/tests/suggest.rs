@@ -137,7 +137,11 @@ fn classification_finds_the_style_of_clean_guides() {
             .iter()
             .position(|r| db.styles[r.style].id == id)
             .expect("ranked");
-        let top: Vec<&str> = ranking.iter().take(3).map(|r| db.styles[r.style].id.as_str()).collect();
+        let top: Vec<&str> = ranking
+            .iter()
+            .take(3)
+            .map(|r| db.styles[r.style].id.as_str())
+            .collect();
         println!("{id}: rank {pos}, top {top:?}");
         top1 += usize::from(pos == 0);
         top5 += usize::from(pos < 5);

@@ -76,7 +76,14 @@ impl StyleClassifier for NearestStripBaseline {
             .styles
             .iter()
             .enumerate()
-            .map(|(k, prepared)| (keys.iter().map(|key| prepared.mean_key_lower_bound(key)).sum::<f32>(), k))
+            .map(|(k, prepared)| {
+                (
+                    keys.iter()
+                        .map(|key| prepared.mean_key_lower_bound(key))
+                        .sum::<f32>(),
+                    k,
+                )
+            })
             .collect();
         order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut exact_totals: Vec<f32> = Vec::new();
@@ -98,8 +105,7 @@ impl StyleClassifier for NearestStripBaseline {
             let mut total = 0.0f32;
             let mut complete = true;
             for (g, &l) in guides.iter().zip(&lengths) {
-                match prepared.nearest_mean_within(g, l, threshold - total)
-                {
+                match prepared.nearest_mean_within(g, l, threshold - total) {
                     Some(m) => total += m.distance,
                     None => {
                         // Nothing under the cap: this style cannot enter the top five.

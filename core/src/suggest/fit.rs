@@ -68,16 +68,21 @@ impl Default for FitConfig {
 
 /// Blends the models of one basis with coefficients: `root + t(Σ α_k c_k − B) + s(B − root)`.
 pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axis {
-    std::array::from_fn(|k| {
-        let mut mix = Vec3::ZERO;
-        for (m, a) in models.iter().zip(&c.alpha) {
-            mix += m[k] * *a;
+    let mut mix = [Vec3::ZERO; N_SAMPLES];
+    for (m, &a) in models.iter().zip(&c.alpha) {
+        // Weights below 1e-6 change no sample by more than a micron: skip the model.
+        if a < 1e-6 {
+            continue;
         }
-        if k == 0 {
-            return root;
+        for k in 1..N_SAMPLES {
+            mix[k] += m[k] * a;
         }
-        root + (mix - mean[k]) * c.t + (mean[k] - root) * c.s
-    })
+    }
+    let mut out = [root; N_SAMPLES];
+    for k in 1..N_SAMPLES {
+        out[k] = root + (mix[k] - mean[k]) * c.t + (mean[k] - root) * c.s;
+    }
+    out
 }
 
 struct Problem<'a> {

@@ -147,11 +147,21 @@ impl PreparedStyle {
         let mean_tree = RTree::bulk_load(
             (0..n)
                 .filter(|&i| style.strips[i].layer == Layer::Outer)
-                .map(|i| KeyedStrip { key: strip_key(&means[i]), model: u32::MAX, strip: i as u32 })
+                .map(|i| KeyedStrip {
+                    key: strip_key(&means[i]),
+                    model: u32::MAX,
+                    strip: i as u32,
+                })
                 .collect(),
         );
-        let mean_key_strips: Vec<u32> = (0..n).filter(|&i| style.strips[i].layer == Layer::Outer).map(|i| i as u32).collect();
-        let mean_keys = mean_key_strips.iter().map(|&i| strip_key(&means[i as usize])).collect();
+        let mean_key_strips: Vec<u32> = (0..n)
+            .filter(|&i| style.strips[i].layer == Layer::Outer)
+            .map(|i| i as u32)
+            .collect();
+        let mean_keys = mean_key_strips
+            .iter()
+            .map(|&i| strip_key(&means[i as usize]))
+            .collect();
         Self {
             style_index,
             means,
@@ -168,7 +178,11 @@ impl PreparedStyle {
     /// The smallest key distance from `key` to the outer mean shapes: a lower bound of d_SM from the
     /// query to any of them.
     pub fn mean_key_lower_bound(&self, key: &[f32; 9]) -> f32 {
-        self.mean_keys.iter().map(|k| key_distance2(k, key)).fold(f32::INFINITY, f32::min).sqrt()
+        self.mean_keys
+            .iter()
+            .map(|k| key_distance2(k, key))
+            .fold(f32::INFINITY, f32::min)
+            .sqrt()
     }
 
     /// Exact nearest outer mean shape to `query` by d_SM among those closer than `cap`, by filter and
@@ -186,10 +200,19 @@ impl PreparedStyle {
             if key_d * crate::distance::length_factor(query_length, length) >= bound {
                 continue;
             }
-            let d = distance_strip_strip_with_lengths(query, query_length, &self.means[i as usize], length);
+            let d = distance_strip_strip_with_lengths(
+                query,
+                query_length,
+                &self.means[i as usize],
+                length,
+            );
             if d < bound {
                 bound = d;
-                best = Some(Match { model: u32::MAX, strip: i, distance: d });
+                best = Some(Match {
+                    model: u32::MAX,
+                    strip: i,
+                    distance: d,
+                });
             }
         }
         best
@@ -198,8 +221,7 @@ impl PreparedStyle {
     /// A lower bound of d_SM from `query` to every entry of `tree`: the key distance to the nearest
     /// key (d_SM ≥ d ≥ key distance). One nearest-neighbour query, no exact distances.
     pub fn lower_bound(&self, tree: &RTree<KeyedStrip>, query: &Axis) -> f32 {
-        tree
-            .nearest_neighbor_with_distance_2(strip_key(query))
+        tree.nearest_neighbor_with_distance_2(strip_key(query))
             .map_or(f32::INFINITY, |(_, d2)| d2.sqrt())
     }
 

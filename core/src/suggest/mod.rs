@@ -280,8 +280,20 @@ impl<'a> Engine<'a> {
             .iter()
             .map(|key| {
                 let i = key.strip as usize;
+                let key_i = index::strip_key(&prepared.means[i]);
                 (0..n)
                     .map(|j| {
+                        // d_SM ≥ key distance: a basis whose key is over 30 σ away weighs under
+                        // e^-30, negligible next to the default weight, and its exact d_SM is skipped.
+                        let key_j = index::strip_key(&prepared.means[j]);
+                        let key_d2: f32 = key_i
+                            .iter()
+                            .zip(&key_j)
+                            .map(|(a, b)| (a - b) * (a - b))
+                            .sum();
+                        if key_d2 > (30.0 * sigma) * (30.0 * sigma) {
+                            return 0.0;
+                        }
                         let d = distance_strip_strip_with_lengths(
                             &prepared.means[i],
                             prepared.mean_lengths[i],
