@@ -32,6 +32,8 @@ pub enum Command {
     },
     /// Export one model of a style as .glb or .obj.
     Export(ExportArgs),
+    /// Render a style, or the suggestion for guides, to PNG (works without a GPU through lavapipe).
+    Render(crate::render_cmd::RenderArgs),
     /// Suggest a complete hairstyle for guide strokes.
     Suggest {
         /// Guides file: {"strokes": [{"brush", "mirror", "points"}]}.
@@ -159,6 +161,7 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             } => db_info(seed, json, threads),
         },
         Command::Export(args) => export(&args),
+        Command::Render(args) => crate::render_cmd::run(&args),
         Command::Demo { out, seed } => demo(&out, seed),
         Command::Suggest {
             guides,

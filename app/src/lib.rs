@@ -7,4 +7,6 @@
 pub mod cli;
 pub mod context;
 pub mod export;
+pub mod render;
+pub mod render_cmd;
 pub mod suggest;

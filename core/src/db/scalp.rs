@@ -502,6 +502,8 @@ fn plan_for(
                     tail,
                     bundle_offset: bundle,
                 });
+                // Gathered hair is combed towards its tie from the root on.
+                flow = t.position - root.position;
             }
         }
     }

@@ -1,0 +1,162 @@
+//! The `render` command: a style (or a suggestion for guides) rendered to PNG, one view or a turntable.
+
+use crate::render::camera::{Camera, View};
+use crate::render::{Renderer, Scene, encode_png};
+use anyhow::{Context as _, Result, bail};
+use hairbrush_core::db::{Curl, Database};
+use hairbrush_core::glam::Vec3;
+use hairbrush_core::head::Head;
+use hairbrush_core::strip::Strip;
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `render`.
+#[derive(Debug, clap::Args)]
+pub struct RenderArgs {
+    /// Style id (see `hairbrush db list`); with `--guides`, the style to force (optional).
+    #[arg(long)]
+    pub style: Option<String>,
+    /// Model: 0 is the base, 1.. the variations.
+    #[arg(long, default_value_t = 0)]
+    pub variation: usize,
+    /// Curliness level 0..=4.
+    #[arg(long, default_value_t = 0)]
+    pub curl: usize,
+    /// front, back, left, right, top or three-quarter.
+    #[arg(long, default_value = "three-quarter")]
+    pub view: String,
+    /// Image width and height in pixels.
+    #[arg(long, default_value_t = 768)]
+    pub size: u32,
+    /// Draw the hair as a transparent suggestion hint with this opacity (0..=1).
+    #[arg(long)]
+    pub hint_opacity: Option<f32>,
+    /// Guides file: draws the guides in green and their suggestion as a hint.
+    #[arg(long)]
+    pub guides: Option<PathBuf>,
+    /// Render N views around the head into the directory given by --out.
+    #[arg(long)]
+    pub turntable: Option<usize>,
+    /// Output PNG (or directory with --turntable).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Database seed.
+    #[arg(long, default_value_t = hairbrush_core::db::DEFAULT_SEED)]
+    pub seed: u64,
+}
+
+fn bounds(strips: &[&[Strip]], head: &Head) -> (Vec3, Vec3) {
+    let frame = head.frame();
+    // The head above the neck, and everything drawn.
+    let mut lo = frame.center - Vec3::new(1.05, 1.8, 1.1) * frame.radius;
+    let mut hi = frame.center + Vec3::new(1.05, 1.1, 1.25) * frame.radius;
+    for set in strips {
+        for s in *set {
+            for p in &s.points {
+                lo = lo.min(*p);
+                hi = hi.max(*p);
+            }
+        }
+    }
+    (lo, hi)
+}
+
+/// Runs `render`.
+pub fn run(args: &RenderArgs) -> Result<()> {
+    if !(16..=4096).contains(&args.size) {
+        bail!("--size must be 16..=4096");
+    }
+    if let Some(a) = args.hint_opacity
+        && !(0.0..=1.0).contains(&a)
+    {
+        bail!("--hint-opacity must be within 0..=1");
+    }
+    let view = View::parse(&args.view)?;
+    let curl = Curl::from_index(args.curl)
+        .with_context(|| format!("curl level {} does not exist (0..=4)", args.curl))?;
+    let head = Head::hm08().context("loading the default hm08 head")?;
+    let (hair, hint, guides): (Vec<Strip>, Vec<Strip>, Vec<Strip>) = match &args.guides {
+        Some(path) => {
+            let file = crate::suggest::read_guides(path)?;
+            let db = crate::context::World::load(args.seed)?.db;
+            let strips = file.strips(&head)?;
+            let engine = Engine::new(&head, &db, SuggestConfig::default());
+            let s = engine.suggest(&strips, &[], &NearestStripBaseline, args.style.as_deref())?;
+            eprintln!("suggested {} ({} strips)", s.style_id, s.strips.len());
+            (Vec::new(), s.strips, strips)
+        }
+        None => {
+            let id = args
+                .style
+                .as_deref()
+                .context("--style is required without --guides")?;
+            if !Database::style_ids().iter().any(|s| s == id) {
+                bail!("unknown style {id:?}; `hairbrush db list` shows the ids");
+            }
+            let style = Database::generate_style(&head, args.seed, id)?;
+            let strips = style.strips(&head, args.variation, curl)?;
+            if args.hint_opacity.is_some() {
+                (Vec::new(), strips, Vec::new())
+            } else {
+                (strips, Vec::new(), Vec::new())
+            }
+        }
+    };
+    let renderer = Renderer::new()?;
+    let (lo, hi) = bounds(&[&hair, &hint, &guides], &head);
+    let scene = Scene {
+        head: Some(head.mesh()),
+        hair: &hair,
+        hint: &hint,
+        hint_opacity: args.hint_opacity.unwrap_or(0.45),
+        guides: &guides,
+        hair_tint: [1.0, 1.0, 1.0],
+    };
+    let camera = Camera::framing(lo, hi, view.direction(), &head.frame());
+    match args.turntable {
+        None => {
+            let t0 = Instant::now();
+            let pixels = renderer.render(&scene, &camera, args.size, args.size)?;
+            write_png(&args.out, &pixels, args.size)?;
+            eprintln!(
+                "rendered {} in {:.1} ms on {}",
+                args.out.display(),
+                t0.elapsed().as_secs_f64() * 1e3,
+                renderer.adapter_description()
+            );
+        }
+        Some(n) => {
+            if !(1..=360).contains(&n) {
+                bail!("--turntable must be 1..=360 views");
+            }
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("creating {}", args.out.display()))?;
+            for k in 0..n {
+                let cam = camera.orbit(k as f32 / n as f32 * std::f32::consts::TAU);
+                let pixels = renderer.render(&scene, &cam, args.size, args.size)?;
+                write_png(
+                    &args.out.join(format!("view-{k:03}.png")),
+                    &pixels,
+                    args.size,
+                )?;
+            }
+            eprintln!("rendered {n} views into {}", args.out.display());
+        }
+    }
+    Ok(())
+}
+
+fn write_png(path: &Path, pixels: &[u8], size: u32) -> Result<()> {
+    if path.extension().and_then(|e| e.to_str()) != Some("png") && path.extension().is_some() {
+        bail!(
+            "unsupported output {}: use a .png file name",
+            path.display()
+        );
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(path, encode_png(pixels, size, size)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
