@@ -132,16 +132,25 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             }
             std::fs::create_dir_all(&args.out)
                 .with_context(|| format!("creating {}", args.out.display()))?;
+            let mut frame_ms = Vec::with_capacity(n);
             for k in 0..n {
                 let cam = camera.orbit(k as f32 / n as f32 * std::f32::consts::TAU);
+                let t0 = Instant::now();
                 let pixels = renderer.render(&scene, &cam, args.size, args.size)?;
-                write_png(
-                    &args.out.join(format!("view-{k:03}.png")),
-                    &pixels,
-                    args.size,
-                )?;
+                frame_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+                write_png(&args.out.join(format!("view-{k:03}.png")), &pixels, args.size)?;
             }
-            eprintln!("rendered {n} views into {}", args.out.display());
+            frame_ms.sort_by(f64::total_cmp);
+            eprintln!(
+                "rendered {n} views into {}: median {:.1} ms per frame (min {:.1}, max {:.1}) at {}x{} on {}",
+                args.out.display(),
+                frame_ms[n / 2],
+                frame_ms[0],
+                frame_ms[n - 1],
+                args.size,
+                args.size,
+                renderer.adapter_description()
+            );
         }
     }
     Ok(())

@@ -364,3 +364,69 @@ fn bench_suggest_reports_percentiles() {
     assert!(p50 > 0.0 && p99 >= p50, "{report}");
     assert_eq!(report["n_strips"], 250);
 }
+
+#[test]
+fn render_writes_pngs_and_turntables() {
+    let dir = temp_dir("render");
+    let png = dir.join("ponytail.png");
+    let out = hairbrush(&[
+        "render",
+        "--style",
+        "scalp-long-ponytail-high",
+        "--view",
+        "left",
+        "--size",
+        "96",
+        "--out",
+        &png.to_string_lossy(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&png).expect("png written");
+    assert_eq!(&bytes[1..4], b"PNG");
+    // Width and height from the IHDR chunk.
+    let w = u32::from_be_bytes([bytes[16], bytes[17], bytes[18], bytes[19]]);
+    let h = u32::from_be_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]);
+    assert_eq!((w, h), (96, 96));
+    let turntable = dir.join("turn");
+    let out = hairbrush(&[
+        "render",
+        "--style",
+        "beard-goatee",
+        "--turntable",
+        "3",
+        "--size",
+        "64",
+        "--out",
+        &turntable.to_string_lossy(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(std::fs::read_dir(&turntable).expect("dir").count(), 3);
+    let bad = hairbrush(&[
+        "render",
+        "--style",
+        "beard-goatee",
+        "--view",
+        "sideways",
+        "--out",
+        &png.to_string_lossy(),
+    ]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown view"));
+    let bad = hairbrush(&[
+        "render",
+        "--style",
+        "beard-goatee",
+        "--hint-opacity",
+        "3",
+        "--out",
+        &png.to_string_lossy(),
+    ]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--hint-opacity"));
+}

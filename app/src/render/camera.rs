@@ -119,6 +119,6 @@ impl Camera {
 
     /// Radius of guide tubes.
     pub fn guide_radius(&self) -> f32 {
-        0.018 * self.head_radius
+        0.03 * self.head_radius
     }
 }
