@@ -138,7 +138,11 @@ pub fn run(args: &RenderArgs) -> Result<()> {
                 let t0 = Instant::now();
                 let pixels = renderer.render(&scene, &cam, args.size, args.size)?;
                 frame_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-                write_png(&args.out.join(format!("view-{k:03}.png")), &pixels, args.size)?;
+                write_png(
+                    &args.out.join(format!("view-{k:03}.png")),
+                    &pixels,
+                    args.size,
+                )?;
             }
             frame_ms.sort_by(f64::total_cmp);
             eprintln!(
