@@ -147,10 +147,8 @@ fn classification_finds_the_style_of_clean_guides() {
         top5 += usize::from(pos < 5);
     }
     assert!(top5 == ids.len(), "top-5 {top5} of {}", ids.len());
-    // A sum of nearest distances cannot tell a style from one whose strips cover a superset of its
-    // region (goatee vs full beard, thin vs thick brows): the baseline is only expected to get half
-    // of these right at top-1; the network is there to do better.
-    assert!(top1 * 2 >= ids.len(), "top-1 {top1} of {}", ids.len());
+    // Guides taken from a model in the database: the nearest-strip baseline should find nearly all.
+    assert!(top1 + 1 >= ids.len(), "top-1 {top1} of {}", ids.len());
 }
 
 #[test]

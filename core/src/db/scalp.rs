@@ -502,8 +502,10 @@ fn plan_for(
                     tail,
                     bundle_offset: bundle,
                 });
-                // Gathered hair is combed towards its tie from the root on.
-                flow = t.position - root.position;
+                // Gathered hair is combed towards its tie from the root on, still parted as the
+                // style parts it.
+                flow = (t.position - root.position).normalize_or_zero()
+                    + flow.normalize_or_zero() * 0.6;
             }
         }
     }

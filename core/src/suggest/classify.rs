@@ -1,6 +1,6 @@
 //! Hairstyle classification: the trait the strip-pair network plugs into, and the built-in
-//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip,
-//! represented by its mean shape over the style's models).
+//! hand-crafted baseline (styles ranked by the summed d_SM of each guide to its nearest outer strip
+//! among the style's models).
 
 use super::index::DbIndex;
 use crate::strip::{Axis, axis_length};
@@ -49,12 +49,12 @@ fn round_score(x: f32) -> f32 {
     libm::roundf(x * scale) / scale
 }
 
-/// The baseline: for each style, the sum over guides of d_SM to the nearest of its outer blending
-/// bases (the mean shape of each outer strip over the style's models, which stands for the strip and
-/// all its variations); the score is the negated sum.
+/// The baseline: for each style, the sum over guides of d_SM to the nearest outer strip of any of its
+/// models (base or variation); the score is the negated sum.
 ///
 /// Best-first branch and bound: every style first gets a cheap lower bound of its total (the key
-/// distance to its nearest key, [`super::index::PreparedStyle::lower_bound`]); styles are then scored
+/// distance to the nearest box of a basis's keys, [`super::index::PreparedStyle::basis_lower_bound`]);
+/// styles are then scored
 /// exactly in increasing order of that bound, each search capped by the fifth best total found so
 /// far, and scoring stops once a bound reaches it. The top five are exact; every other style is
 /// ranked by a lower bound of its total that is still worse than all of them. Deterministic.
@@ -79,7 +79,7 @@ impl StyleClassifier for NearestStripBaseline {
             .map(|(k, prepared)| {
                 (
                     keys.iter()
-                        .map(|key| prepared.mean_key_lower_bound(key))
+                        .map(|key| prepared.basis_lower_bound(key))
                         .sum::<f32>(),
                     k,
                 )
@@ -105,7 +105,12 @@ impl StyleClassifier for NearestStripBaseline {
             let mut total = 0.0f32;
             let mut complete = true;
             for (g, &l) in guides.iter().zip(&lengths) {
-                match prepared.nearest_mean_within(g, l, threshold - total) {
+                match prepared.nearest_strip_within(
+                    &index.db.styles[prepared.style_index],
+                    g,
+                    l,
+                    threshold - total,
+                ) {
                     Some(m) => total += m.distance,
                     None => {
                         // Nothing under the cap: this style cannot enter the top five.

@@ -42,6 +42,16 @@ fn key_distance2(a: &[f32; 9], b: &[f32; 9]) -> f32 {
     sum
 }
 
+/// Squared distance from a key to a box of keys.
+fn box_distance2(b: &([f32; 9], [f32; 9]), key: &[f32; 9]) -> f32 {
+    let mut sum = 0.0;
+    for ((lo, hi), k) in b.0.iter().zip(&b.1).zip(key) {
+        let d = (lo - k).max(0.0) + (k - hi).max(0.0);
+        sum += d * d;
+    }
+    sum
+}
+
 /// One strip of one model in a key tree.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeyedStrip {
@@ -95,13 +105,14 @@ pub struct PreparedStyle {
     pub outer_tree: RTree<KeyedStrip>,
     /// Outer strips of the base model only.
     pub base_tree: RTree<KeyedStrip>,
-    /// Mean shapes of the outer strips (`model` is `u32::MAX`): one entry per blending basis.
-    pub mean_tree: RTree<KeyedStrip>,
-    /// The keys of the outer mean shapes, flat, and the strip each belongs to: a linear scan of a few
-    /// hundred 9-D keys is faster than a tree walk in nine dimensions.
-    pub mean_keys: Vec<[f32; 9]>,
-    /// Strip index of each entry of `mean_keys`.
+    /// The outer strips (blending bases), in index order: a linear scan of a few hundred 9-D boxes
+    /// is faster than a tree walk in nine dimensions.
     pub mean_key_strips: Vec<u32>,
+    /// For each outer basis (in `mean_key_strips` order), the bounding box of its models' keys: the
+    /// key distance to the box bounds d_SM to every model of the basis from below.
+    pub basis_boxes: Vec<([f32; 9], [f32; 9])>,
+    /// `model_keys[model][strip]`: the key of every strip of every model.
+    pub model_keys: Vec<Vec<[f32; 9]>>,
 }
 
 impl PreparedStyle {
@@ -144,23 +155,28 @@ impl PreparedStyle {
         };
         let outer_tree = keyed(&mut style.models.iter().enumerate());
         let base_tree = keyed(&mut style.models.iter().enumerate().take(1));
-        let mean_tree = RTree::bulk_load(
-            (0..n)
-                .filter(|&i| style.strips[i].layer == Layer::Outer)
-                .map(|i| KeyedStrip {
-                    key: strip_key(&means[i]),
-                    model: u32::MAX,
-                    strip: i as u32,
-                })
-                .collect(),
-        );
         let mean_key_strips: Vec<u32> = (0..n)
             .filter(|&i| style.strips[i].layer == Layer::Outer)
             .map(|i| i as u32)
             .collect();
-        let mean_keys = mean_key_strips
+        let model_keys: Vec<Vec<[f32; 9]>> = style
+            .models
             .iter()
-            .map(|&i| strip_key(&means[i as usize]))
+            .map(|m| m.iter().map(strip_key).collect())
+            .collect();
+        let basis_boxes = mean_key_strips
+            .iter()
+            .map(|&i| {
+                let mut lo = [f32::INFINITY; 9];
+                let mut hi = [f32::NEG_INFINITY; 9];
+                for keys in &model_keys {
+                    for c in 0..9 {
+                        lo[c] = lo[c].min(keys[i as usize][c]);
+                        hi[c] = hi[c].max(keys[i as usize][c]);
+                    }
+                }
+                (lo, hi)
+            })
             .collect();
         Self {
             style_index,
@@ -169,60 +185,74 @@ impl PreparedStyle {
             lengths,
             outer_tree,
             base_tree,
-            mean_tree,
-            mean_keys,
             mean_key_strips,
+            basis_boxes,
+            model_keys,
         }
     }
 
-    /// The smallest key distance from `key` to the outer mean shapes: a lower bound of d_SM from the
-    /// query to any of them.
-    pub fn mean_key_lower_bound(&self, key: &[f32; 9]) -> f32 {
-        self.mean_keys
+    /// The smallest key distance from `key` to the boxes of the outer bases: a lower bound of d_SM
+    /// from the query to any outer strip of any model.
+    pub fn basis_lower_bound(&self, key: &[f32; 9]) -> f32 {
+        self.basis_boxes
             .iter()
-            .map(|k| key_distance2(k, key))
+            .map(|b| box_distance2(b, key))
             .fold(f32::INFINITY, f32::min)
             .sqrt()
     }
 
-    /// Exact nearest outer mean shape to `query` by d_SM among those closer than `cap`, by filter and
-    /// refine over the flat keys: exact distances only where ΔL × key distance can still win.
-    pub fn nearest_mean_within(&self, query: &Axis, query_length: f32, cap: f32) -> Option<Match> {
+    /// Exact nearest outer strip of any model by d_SM among those closer than `cap` (filter and refine:
+    /// basis boxes, then model keys with ΔL, then exact distances); `None` if there is none.
+    pub fn nearest_strip_within(
+        &self,
+        style: &Style,
+        query: &Axis,
+        query_length: f32,
+        cap: f32,
+    ) -> Option<Match> {
         let key = strip_key(query);
         let mut best: Option<Match> = None;
         let mut bound = cap;
-        for (k, &i) in self.mean_keys.iter().zip(&self.mean_key_strips) {
-            let key_d = key_distance2(k, &key).sqrt();
-            if key_d >= bound {
+        // Start with the basis whose box is nearest, so that the bound is tight early.
+        let first = (0..self.basis_boxes.len()).min_by(|&a, &b| {
+            box_distance2(&self.basis_boxes[a], &key)
+                .total_cmp(&box_distance2(&self.basis_boxes[b], &key))
+                .then(a.cmp(&b))
+        });
+        let order = first
+            .into_iter()
+            .chain((0..self.basis_boxes.len()).filter(move |b| Some(*b) != first));
+        for b in order {
+            if box_distance2(&self.basis_boxes[b], &key).sqrt() >= bound {
                 continue;
             }
-            let length = self.mean_lengths[i as usize];
-            if key_d * crate::distance::length_factor(query_length, length) >= bound {
-                continue;
-            }
-            let d = distance_strip_strip_with_lengths(
-                query,
-                query_length,
-                &self.means[i as usize],
-                length,
-            );
-            if d < bound {
-                bound = d;
-                best = Some(Match {
-                    model: u32::MAX,
-                    strip: i,
-                    distance: d,
-                });
+            let i = self.mean_key_strips[b] as usize;
+            for (j, keys) in self.model_keys.iter().enumerate() {
+                let length = self.lengths[j][i];
+                let key_d = key_distance2(&keys[i], &key).sqrt();
+                if key_d * crate::distance::length_factor(query_length, length) >= bound {
+                    continue;
+                }
+                let d = distance_strip_strip_with_lengths(
+                    query,
+                    query_length,
+                    &style.models[j][i],
+                    length,
+                );
+                let better = d < bound
+                    || (d == bound
+                        && best.is_some_and(|m| (j as u32, i as u32) < (m.model, m.strip)));
+                if better && d < cap {
+                    bound = d;
+                    best = Some(Match {
+                        model: j as u32,
+                        strip: i as u32,
+                        distance: d,
+                    });
+                }
             }
         }
         best
-    }
-
-    /// A lower bound of d_SM from `query` to every entry of `tree`: the key distance to the nearest
-    /// key (d_SM ≥ d ≥ key distance). One nearest-neighbour query, no exact distances.
-    pub fn lower_bound(&self, tree: &RTree<KeyedStrip>, query: &Axis) -> f32 {
-        tree.nearest_neighbor_with_distance_2(strip_key(query))
-            .map_or(f32::INFINITY, |(_, d2)| d2.sqrt())
     }
 
     /// Exact nearest outer strip to `query` by d_SM in `tree` (ties broken by model, then strip).
