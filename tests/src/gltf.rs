@@ -18,7 +18,7 @@ pub fn validate_gltf(files: &[PathBuf]) -> u64 {
     let module = root.join("tests/gltf/node_modules/gltf-validator");
     assert!(
         module.exists(),
-        "the Khronos glTF-Validator is not installed: run `npm ci --prefix tests/gltf` (scripts/test.sh does)"
+        "the Khronos glTF-Validator is not installed: run `npm ci --prefix tests/gltf` (.ci/test.sh does)"
     );
     let out = Command::new("node")
         .arg(&script)

@@ -134,3 +134,35 @@ fn every_rust_file_has_a_module_doc() {
         );
     }
 }
+
+#[test]
+fn top_level_is_the_product_layout() {
+    let allowed = [
+        "Cargo.toml",
+        "Cargo.lock",
+        "core",
+        "sync",
+        "app",
+        "storage",
+        "models",
+        "tests",
+        "README.md",
+        ".ci",
+        "ARCHITECTURE.md",
+        "LICENSE",
+        ".gitignore",
+        ".git",
+        "target",
+    ];
+    let mut names: Vec<String> = std::fs::read_dir(workspace_root())
+        .expect("root lists")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().to_string()))
+        .collect();
+    names.sort();
+    for name in names {
+        assert!(
+            allowed.contains(&name.as_str()),
+            "unexpected top-level entry {name}: the layout is fixed (see README)"
+        );
+    }
+}
