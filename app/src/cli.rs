@@ -61,7 +61,7 @@ pub enum Command {
     /// Headless demo: export a selection of styles and print a summary.
     Demo {
         /// Output directory.
-        #[arg(long, default_value = "demo-out")]
+        #[arg(long, default_value = "target/demo")]
         out: PathBuf,
         /// Database seed.
         #[arg(long, default_value_t = DEFAULT_SEED)]
