@@ -115,6 +115,13 @@ fn cross_section(u: f32, half_width: f32, curvature: f32) -> (Vec2, Vec2) {
 
 /// The U-shaped mesh of one strip with `n_cross ≥ 2` vertices across each of its [`N_SAMPLES`] rows.
 pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
+    let mut mesh = Mesh::default();
+    mesh_strip_into(strip, n_cross, &mut mesh)?;
+    Ok(mesh)
+}
+
+/// Appends the mesh of one strip to `mesh` (no intermediate allocation).
+pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result<()> {
     if !(2..=64).contains(&n_cross) {
         return Err(CoreError::InvalidParameter {
             name: "n_cross",
@@ -122,19 +129,17 @@ pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
             reason: "a strip cross-section needs 2 to 64 vertices",
         });
     }
-    let mut mesh = Mesh {
-        positions: Vec::with_capacity(N_SAMPLES * n_cross),
-        normals: Vec::with_capacity(N_SAMPLES * n_cross),
-        uvs: Vec::with_capacity(N_SAMPLES * n_cross),
-        indices: Vec::with_capacity((N_SAMPLES - 1) * (n_cross - 1) * 6),
-    };
+    let base = mesh.positions.len() as u32;
+    let mut cross = [(0.0f32, 0.0f32); 64];
+    for (j, c) in cross.iter_mut().enumerate().take(n_cross) {
+        let s = j as f32 / (n_cross - 1) as f32;
+        *c = (s, 2.0 * s - 1.0);
+    }
     for i in 0..N_SAMPLES {
         let frame = strip.frames[i];
         let half_width = strip.widths[i] * 0.5;
         let v = i as f32 / (N_SAMPLES - 1) as f32;
-        for j in 0..n_cross {
-            let s = j as f32 / (n_cross - 1) as f32;
-            let u = 2.0 * s - 1.0;
+        for &(s, u) in &cross[..n_cross] {
             let (offset, derivative) = cross_section(u, half_width, strip.curvature);
             mesh.positions
                 .push(strip.points[i] + frame.r * offset.x + frame.n * offset.y);
@@ -151,7 +156,7 @@ pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
     let row = n_cross as u32;
     for i in 0..(N_SAMPLES as u32 - 1) {
         for j in 0..row - 1 {
-            let a = i * row + j;
+            let a = base + i * row + j;
             let b = a + 1;
             let c = a + row;
             let d = c + 1;
@@ -159,7 +164,7 @@ pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
             mesh.indices.extend_from_slice(&[a, c, b, b, c, d]);
         }
     }
-    Ok(mesh)
+    Ok(())
 }
 
 /// One mesh for many strips, in order.
@@ -167,9 +172,16 @@ pub fn mesh_strips<'a>(
     strips: impl IntoIterator<Item = &'a Strip>,
     n_cross: usize,
 ) -> Result<Mesh> {
-    let mut mesh = Mesh::default();
+    let strips: Vec<&Strip> = strips.into_iter().collect();
+    let n_vertices = strips.len() * N_SAMPLES * n_cross;
+    let mut mesh = Mesh {
+        positions: Vec::with_capacity(n_vertices),
+        normals: Vec::with_capacity(n_vertices),
+        uvs: Vec::with_capacity(n_vertices),
+        indices: Vec::with_capacity(strips.len() * (N_SAMPLES - 1) * n_cross.saturating_sub(1) * 6),
+    };
     for strip in strips {
-        mesh.append(&mesh_strip(strip, n_cross)?);
+        mesh_strip_into(strip, n_cross, &mut mesh)?;
     }
     Ok(mesh)
 }

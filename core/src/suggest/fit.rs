@@ -175,12 +175,13 @@ impl Gradient for Problem<'_> {
 }
 
 /// Fits one guide to one basis. `models[k]` is the basis strip in model k, `mean` their mean, `root`
-/// their shared root. Starts from the base model's coefficients.
+/// their shared root; the solver starts near model `start_model` (the closest match).
 pub fn fit_key_strip(
     guide: &Axis,
     models: &[&Axis],
     mean: &Axis,
     root: Vec3,
+    start_model: usize,
     config: &FitConfig,
 ) -> Coefficients {
     let n_models = models.len();
@@ -199,8 +200,12 @@ pub fn fit_key_strip(
         mean_rel: (1..N_SAMPLES).map(|k| to64(mean[k] - root)).collect(),
         _guide: guide,
     };
-    // Start at the mean shape with uniform weights: a neutral point from which every model is reachable.
-    let init = vec![0.0f64; n_models + 2];
+    // Start near the matched model (its weight e² times the others'), at unit scales: usually close
+    // to the optimum, while every other model stays reachable.
+    let mut init = vec![0.0f64; n_models + 2];
+    if let Some(b) = init.get_mut(1 + start_model.min(n_models - 1)) {
+        *b = 2.0;
+    }
     let Ok(solver) = LBFGS::new(MoreThuenteLineSearch::new(), config.memory)
         .with_tolerance_grad(config.tol_grad)
         .and_then(|s| s.with_tolerance_cost(config.tol_cost))
@@ -265,7 +270,7 @@ mod tests {
             s: 1.0,
         };
         let target = blend(&refs, &mean, Vec3::ZERO, &truth);
-        let fit = fit_key_strip(&target, &refs, &mean, Vec3::ZERO, &FitConfig::default());
+        let fit = fit_key_strip(&target, &refs, &mean, Vec3::ZERO, 0, &FitConfig::default());
         let fitted = blend(&refs, &mean, Vec3::ZERO, &fit);
         let err: f32 = (0..N_SAMPLES)
             .map(|k| fitted[k].distance(target[k]))
@@ -278,7 +283,7 @@ mod tests {
         // Deterministic.
         assert_eq!(
             fit,
-            fit_key_strip(&target, &refs, &mean, Vec3::ZERO, &FitConfig::default())
+            fit_key_strip(&target, &refs, &mean, Vec3::ZERO, 0, &FitConfig::default())
         );
         // The base model's coefficients reproduce it.
         let base = blend(&refs, &mean, Vec3::ZERO, &Coefficients::of_model(5, 0));

@@ -270,6 +270,7 @@ impl<'a> Engine<'a> {
                 &basis_models(i),
                 &prepared.means[i],
                 style.strips[i].root,
+                key.model as usize,
                 &self.config.fit,
             );
         }
@@ -338,8 +339,20 @@ impl<'a> Engine<'a> {
                     }
                     coefficients.t /= total;
                     coefficients.s /= total;
+                    // Drop blend weights under 1 % and renormalise: the blend then touches only
+                    // the few models that matter (a large share of the time at 2,000 strips).
+                    let mut kept = 0.0;
                     for a in &mut coefficients.alpha {
                         *a /= total;
+                        if *a < 0.01 {
+                            *a = 0.0;
+                        }
+                        kept += *a;
+                    }
+                    if kept > 0.0 {
+                        for a in &mut coefficients.alpha {
+                            *a /= kept;
+                        }
                     }
                     &coefficients
                 }
