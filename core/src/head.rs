@@ -339,15 +339,28 @@ impl Head {
         }
         let is_scalp: Vec<bool> = (0..surface.triangles.len())
             .map(|t| {
+                // A triangle is scalp when any part of it is: roots are then sampled against the
+                // hairline itself, so the hairline is smooth rather than following mesh edges.
                 let [a, b, c] = surface.triangle(t);
                 let centroid = (a + b + c) / 3.0;
                 surface.face_normals[t].dot(centroid - frame.center) > 0.0
-                    && options.hairline.contains(frame.to_local(centroid))
+                    && [a, b, c, centroid]
+                        .iter()
+                        .any(|p| options.hairline.contains(frame.to_local(*p)))
             })
             .collect();
+        // Area inside the hairline: each scalp triangle weighted by the share of its corners and
+        // centroid that lie inside (triangles on the hairline count in part).
         let scalp_area: f32 = (0..surface.triangles.len())
             .filter(|&t| is_scalp[t])
-            .map(|t| surface.area(t))
+            .map(|t| {
+                let [a, b, c] = surface.triangle(t);
+                let inside = [a, b, c, (a + b + c) / 3.0]
+                    .iter()
+                    .filter(|p| options.hairline.contains(frame.to_local(**p)))
+                    .count();
+                surface.area(t) * inside as f32 / 4.0
+            })
             .sum();
         if scalp_area <= 0.0 {
             return Err(CoreError::Head(
@@ -640,7 +653,11 @@ impl Head {
 
     /// Blue-noise samples of the scalp.
     pub fn sample_scalp(&self, spacing: f32, seed: u64) -> Vec<SurfacePoint> {
-        self.sample_surface(|_, _, t| self.is_scalp[t as usize], spacing, seed)
+        self.sample_surface(
+            |local, _, t| self.is_scalp[t as usize] && self.hairline.contains(local),
+            spacing,
+            seed,
+        )
     }
 }
 

@@ -403,7 +403,13 @@ fn plan_for(
             };
             let side = if local.x >= x_part { 1.0 } else { -1.0 };
             let top = smoothstep(0.1, 0.8, local.y);
-            Vec3::new(side * (0.4 + 0.9 * top), -1.0, -0.2)
+            // Right at the part hair lies back more than sideways, so the part stays a thin line.
+            let near_part = smoothstep(0.02, 0.3, (local.x - x_part).abs());
+            Vec3::new(
+                side * (0.4 + 0.9 * top) * (0.1 + 0.9 * near_part),
+                -1.0,
+                -0.2 - 0.8 * (1.0 - near_part),
+            )
         }
     };
     let mut plan = StrandPlan {
