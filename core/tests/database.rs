@@ -3,18 +3,10 @@
 //! clusters, curliness levels, and byte-identical generation for a seed.
 
 use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, StyleKind};
-use hairbrush_core::head::Head;
 use hairbrush_core::strip::{N_SAMPLES, axis_length};
-use std::sync::OnceLock;
 
-fn world() -> &'static (Head, Database) {
-    static WORLD: OnceLock<(Head, Database)> = OnceLock::new();
-    WORLD.get_or_init(|| {
-        let head = Head::hm08().expect("hm08 loads");
-        let db = Database::generate(&head, DEFAULT_SEED).expect("database generates");
-        (head, db)
-    })
-}
+mod common;
+use common::world;
 
 #[test]
 fn catalogue_spans_the_papers_structure() {

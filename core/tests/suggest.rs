@@ -4,22 +4,14 @@
 //! R*-tree matching equals brute force, and bad input is rejected.
 
 use hairbrush_core::brush::{BrushKind, BrushParams, Stroke, deform_strips, stroke_strips};
-use hairbrush_core::db::{DEFAULT_SEED, Database, Layer};
+use hairbrush_core::db::{Database, Layer};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::head::Head;
 use hairbrush_core::rng::SplitMix64;
-use hairbrush_core::strip::{N_SAMPLES, Strip, StripStyle, axis_length};
+use hairbrush_core::strip::{N_SAMPLES, Strip, axis_length};
 use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
-use std::sync::OnceLock;
 
-fn world() -> &'static (Head, Database) {
-    static WORLD: OnceLock<(Head, Database)> = OnceLock::new();
-    WORLD.get_or_init(|| {
-        let head = Head::hm08().expect("hm08 loads");
-        let db = Database::generate(&head, DEFAULT_SEED).expect("database generates");
-        (head, db)
-    })
-}
+mod common;
+use common::world;
 
 /// Guides drawn from one model of a style: the seeds of its five clusters and one more outer strip.
 fn guides_from(db: &Database, style_id: &str, model: usize) -> Vec<Strip> {
@@ -444,5 +436,4 @@ fn manual_deformation_keeps_roots_and_propagates() {
     assert_eq!(alone[neighbour], original[neighbour]);
     assert!(deform_strips(head, &mut alone, &[usize::MAX], offset, false, 0.3).is_err());
     assert!(deform_strips(head, &mut alone, &[chosen], Vec3::NAN, false, 0.3).is_err());
-    let _ = StripStyle::default();
 }
