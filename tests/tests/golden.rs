@@ -93,6 +93,69 @@ fn render_strips(
     strips: &[hairbrush_core::strip::Strip],
     view: View,
 ) -> Vec<u8> {
+    let frame = head.frame();
+    let lo = frame.center - Vec3::new(1.3, 2.2, 1.3) * frame.radius;
+    let hi = frame.center + Vec3::new(1.3, 1.2, 1.4) * frame.radius;
+    let camera = Camera::framing(lo, hi, view.direction(), &frame);
+    let scene = Scene {
+        head: Some(head.mesh()),
+        hair: strips,
+        hair_tint: [1.0; 3],
+        ..Scene::default()
+    };
+    renderer
+        .render(&scene, &camera, SIZE, SIZE)
+        .expect("renders")
+}
+
+#[test]
+fn renders_match_the_golden_images() {
+    let renderer =
+        Renderer::new().expect("a graphics adapter (install mesa-vulkan-drivers for lavapipe)");
+    let head = Head::hm08().expect("head");
+    let cases = [
+        ("scalp-long-ponytail-high", 0, Curl::Straight, View::Left),
+        ("scalp-medium-bangs", 0, Curl::Wavy, View::ThreeQuarter),
+        ("beard-full", 0, Curl::Straight, View::Front),
+    ];
+    let mut failures = Vec::new();
+    for (id, variation, curl, view) in cases {
+        let style = Database::generate_style(&head, DEFAULT_SEED, id).expect("style");
+        let strips = style.strips(&head, variation, curl).expect("strips");
+        let pixels = render_strips(&renderer, &head, &strips, view);
+        // Renders are deterministic on one driver.
+        assert_eq!(
+            pixels,
+            render_strips(&renderer, &head, &strips, view),
+            "{id}: two renders differ"
+        );
+        if let Some(f) = check(id, &pixels) {
+            failures.push(f);
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "golden images differ:\n{}",
+        failures.join("\n")
+    );
+}
+
+#[test]
+fn the_comparison_catches_a_geometry_change() {
+    // The tolerance must not be so loose that moving the hair passes: shift one style's hair and
+    // compare it with the reference of the unshifted render.
+    if std::env::var_os("UPDATE_EXPECT").is_some() {
+        return;
+    }
+    let renderer = Renderer::new().expect("a graphics adapter");
+    let head = Head::hm08().expect("head");
+    let style = Database::generate_style(&head, DEFAULT_SEED, "scalp-medium-bangs").expect("style");
+    let mut strips = style.strips(&head, 0, Curl::Wavy).expect("strips");
+    for s in &mut strips {
+        for p in s.points.iter_mut().skip(1) {
+            *p += Vec3::new(0.0, -0.08, 0.0);
+        }
+    }
     let pixels = render_strips(&renderer, &head, &strips, View::ThreeQuarter);
     let failure = check("scalp-medium-bangs", &pixels);
     assert!(
