@@ -9,6 +9,7 @@ use crate::distance::distance_strip_strip_with_lengths;
 use crate::strip::{Axis, N_SAMPLES, axis_length};
 use glam::Vec3;
 use rstar::{AABB, PointDistance, RTree, RTreeObject};
+use std::sync::OnceLock;
 
 /// Samples per key group: the axis is split into three runs of ten samples.
 const GROUP: usize = N_SAMPLES / 3;
@@ -113,6 +114,10 @@ pub struct PreparedStyle {
     pub basis_boxes: Vec<([f32; 9], [f32; 9])>,
     /// `model_keys[model][strip]`: the key of every strip of every model.
     pub model_keys: Vec<Vec<[f32; 9]>>,
+    /// Rows of d_SM between mean shapes (eq. 7), computed the first time a basis is a key and kept:
+    /// the paper precomputes them after database construction; computing a row when first needed
+    /// gives the same numbers without paying for rows no guide ever uses.
+    mean_distance_rows: Vec<OnceLock<Vec<f32>>>,
 }
 
 impl PreparedStyle {
@@ -188,7 +193,24 @@ impl PreparedStyle {
             mean_key_strips,
             basis_boxes,
             model_keys,
+            mean_distance_rows: (0..n).map(|_| OnceLock::new()).collect(),
         }
+    }
+
+    /// d_SM from the mean shape of basis `i` to every mean shape of the style.
+    pub fn mean_distances(&self, i: usize) -> &[f32] {
+        self.mean_distance_rows[i].get_or_init(|| {
+            (0..self.means.len())
+                .map(|j| {
+                    distance_strip_strip_with_lengths(
+                        &self.means[i],
+                        self.mean_lengths[i],
+                        &self.means[j],
+                        self.mean_lengths[j],
+                    )
+                })
+                .collect()
+        })
     }
 
     /// The smallest key distance from `key` to the boxes of the outer bases: a lower bound of d_SM

@@ -19,6 +19,19 @@ pub struct Occupancy {
 /// The Gaussian kernel (σ = 0.7 cells) by squared neighbour offset 0..=3: exp(−d²/(2σ²)).
 const KERNEL: [f32; 4] = [1.0, 0.360_447_8, 0.129_922_6, 0.046_830_0];
 
+/// The neighbours whose kernel weight can reach [`OCCUPIED`]: the cell and its six face neighbours
+/// (edge and corner neighbours get 0.13 and 0.05, which never mark a cell occupied, so they are not
+/// written at all).
+const NEIGHBOURS: [(i64, i64, i64); 7] = [
+    (0, 0, 0),
+    (-1, 0, 0),
+    (1, 0, 0),
+    (0, -1, 0),
+    (0, 1, 0),
+    (0, 0, -1),
+    (0, 0, 1),
+];
+
 /// Occupancy above which a cell counts as occupied.
 pub const OCCUPIED: f32 = 0.25;
 
@@ -51,25 +64,22 @@ impl Occupancy {
         c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
     }
 
-    /// Marks the samples of `axis`: 1 in its cells, a Gaussian (σ = 0.7 cells) in the 26 neighbours.
+    /// Marks the samples of `axis`: 1 in its cells, a Gaussian (σ = 0.7 cells) in the neighbours it
+    /// can mark occupied.
     pub fn add(&mut self, axis: &Axis) {
         for p in axis {
             let Some(c) = self.cell_of(*p) else { continue };
-            for dz in -1i64..=1 {
-                for dy in -1i64..=1 {
-                    for dx in -1i64..=1 {
-                        let n = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
-                        if n.iter()
-                            .zip(&self.dims)
-                            .any(|(&v, &d)| v < 0 || v >= d as i64)
-                        {
-                            continue;
-                        }
-                        let w = KERNEL[(dx * dx + dy * dy + dz * dz) as usize];
-                        let idx = self.index([n[0] as usize, n[1] as usize, n[2] as usize]);
-                        self.values[idx] = self.values[idx].max(w);
-                    }
+            for &(dx, dy, dz) in &NEIGHBOURS {
+                let n = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
+                if n.iter()
+                    .zip(&self.dims)
+                    .any(|(&v, &d)| v < 0 || v >= d as i64)
+                {
+                    continue;
                 }
+                let w = KERNEL[(dx * dx + dy * dy + dz * dz) as usize];
+                let idx = self.index([n[0] as usize, n[1] as usize, n[2] as usize]);
+                self.values[idx] = self.values[idx].max(w);
             }
         }
     }

@@ -16,7 +16,6 @@ pub mod merge;
 
 use crate::brush::root_fixed_weight;
 use crate::db::Style;
-use crate::distance::distance_strip_strip_with_lengths;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, mesh_strips};
@@ -280,29 +279,10 @@ impl<'a> Engine<'a> {
         let kernels: Vec<Vec<f32>> = key_fits
             .iter()
             .map(|key| {
-                let i = key.strip as usize;
-                let key_i = index::strip_key(&prepared.means[i]);
-                (0..n)
-                    .map(|j| {
-                        // d_SM ≥ key distance: a basis whose key is over 30 σ away weighs under
-                        // e^-30, negligible next to the default weight, and its exact d_SM is skipped.
-                        let key_j = index::strip_key(&prepared.means[j]);
-                        let key_d2: f32 = key_i
-                            .iter()
-                            .zip(&key_j)
-                            .map(|(a, b)| (a - b) * (a - b))
-                            .sum();
-                        if key_d2 > (30.0 * sigma) * (30.0 * sigma) {
-                            return 0.0;
-                        }
-                        let d = distance_strip_strip_with_lengths(
-                            &prepared.means[i],
-                            prepared.mean_lengths[i],
-                            &prepared.means[j],
-                            prepared.mean_lengths[j],
-                        );
-                        libm::expf(-d / sigma)
-                    })
+                prepared
+                    .mean_distances(key.strip as usize)
+                    .iter()
+                    .map(|d| libm::expf(-d / sigma))
                     .collect()
             })
             .collect();
@@ -313,6 +293,7 @@ impl<'a> Engine<'a> {
         // Coefficient propagation and blending.
         let base = Coefficients::of_model(n_models, 0);
         let mut blended: Vec<Axis> = Vec::with_capacity(n);
+        let mut refs: Vec<&Axis> = Vec::with_capacity(n_models);
         let mut coefficients = Coefficients {
             t: 0.0,
             alpha: vec![0.0; n_models],
@@ -357,8 +338,10 @@ impl<'a> Engine<'a> {
                     &coefficients
                 }
             };
+            refs.clear();
+            refs.extend(style.models.iter().map(|m| &m[j]));
             blended.push(fit::blend(
-                &basis_models(j),
+                &refs,
                 &prepared.means[j],
                 style.strips[j].root,
                 c,
