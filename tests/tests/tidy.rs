@@ -63,6 +63,7 @@ fn core_has_no_io_async_or_heavy_dependencies() {
         "thiserror",
         "png",
         "sha2",
+        "bytemuck",
     ];
     for dep in dependencies(&manifest("core"), "dependencies") {
         assert!(

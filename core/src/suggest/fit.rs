@@ -68,19 +68,22 @@ impl Default for FitConfig {
 
 /// Blends the models of one basis with coefficients: `root + t(Σ α_k c_k − B) + s(B − root)`.
 pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axis {
-    let mut mix = [Vec3::ZERO; N_SAMPLES];
+    // Flat f32 views of the axes: the weighted sum then vectorises.
+    let mut mix = [0.0f32; 3 * N_SAMPLES];
     for (m, &a) in models.iter().zip(&c.alpha) {
         // Weights below 1e-6 change no sample by more than a micron: skip the model.
         if a < 1e-6 {
             continue;
         }
-        for k in 1..N_SAMPLES {
-            mix[k] += m[k] * a;
+        let flat: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(*m);
+        for (x, y) in mix.iter_mut().zip(flat) {
+            *x += a * y;
         }
     }
+    let mixed: &[Vec3; N_SAMPLES] = bytemuck::cast_ref(&mix);
     let mut out = [root; N_SAMPLES];
     for k in 1..N_SAMPLES {
-        out[k] = root + (mix[k] - mean[k]) * c.t + (mean[k] - root) * c.s;
+        out[k] = root + (mixed[k] - mean[k]) * c.t + (mean[k] - root) * c.s;
     }
     out
 }

@@ -51,6 +51,73 @@ impl Occupancy {
         }
     }
 
+    /// The grid of [`Occupancy::around`] with `axes` added, allocated only over the cells they can
+    /// mark (their bounds plus one cell), on the same lattice: the result is that of the full grid (up
+    /// to rounding of points within a hair of a cell border) at a fraction of the memory and time.
+    pub fn of_axes<'a>(
+        frame: &HeadFrame,
+        cell: f32,
+        axes: impl IntoIterator<Item = &'a Axis> + Clone,
+    ) -> Self {
+        let full = Self::lattice(frame, cell);
+        let mut lo = [usize::MAX; 3];
+        let mut hi = [0usize; 3];
+        for axis in axes.clone() {
+            for p in axis {
+                if let Some(c) = full.cell_of_lattice(*p) {
+                    for a in 0..3 {
+                        lo[a] = lo[a].min(c[a]);
+                        hi[a] = hi[a].max(c[a]);
+                    }
+                }
+            }
+        }
+        if lo[0] == usize::MAX {
+            return Self {
+                origin: full.origin,
+                cell,
+                dims: [1, 1, 1],
+                values: vec![0.0],
+            };
+        }
+        let lo = [0, 1, 2].map(|a| lo[a].saturating_sub(1));
+        let hi = [0, 1, 2].map(|a| (hi[a] + 1).min(full.dims[a] - 1));
+        let dims = [0, 1, 2].map(|a| hi[a] - lo[a] + 1);
+        let mut grid = Self {
+            origin: full.origin + Vec3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32) * cell,
+            cell,
+            dims,
+            values: vec![0.0; dims[0] * dims[1] * dims[2]],
+        };
+        for axis in axes {
+            grid.add(axis);
+        }
+        grid
+    }
+
+    /// The full grid's geometry without its storage.
+    fn lattice(frame: &HeadFrame, cell: f32) -> Self {
+        let r = frame.radius;
+        let origin = frame.center + Vec3::new(-4.0 * r, -6.5 * r, -4.0 * r);
+        let extent = Vec3::new(8.0 * r, 9.5 * r, 8.0 * r);
+        let dims = [0, 1, 2].map(|a| (extent[a] / cell).ceil() as usize + 1);
+        Self {
+            origin,
+            cell,
+            dims,
+            values: Vec::new(),
+        }
+    }
+
+    fn cell_of_lattice(&self, p: Vec3) -> Option<[usize; 3]> {
+        let local = (p - self.origin) / self.cell;
+        if !local.is_finite() || local.min_element() < 0.0 {
+            return None;
+        }
+        let c = [local.x as usize, local.y as usize, local.z as usize];
+        (c[0] < self.dims[0] && c[1] < self.dims[1] && c[2] < self.dims[2]).then_some(c)
+    }
+
     fn cell_of(&self, p: Vec3) -> Option<[usize; 3]> {
         let local = (p - self.origin) / self.cell;
         if !local.is_finite() || local.min_element() < 0.0 {
@@ -99,5 +166,53 @@ impl Occupancy {
     /// Whether any cell is occupied.
     pub fn is_empty(&self) -> bool {
         self.values.iter().all(|v| *v <= OCCUPIED)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+    use crate::strip::N_SAMPLES;
+
+    #[test]
+    fn the_bounded_grid_agrees_with_the_full_grid() {
+        let frame = HeadFrame::HM08;
+        let mut rng = SplitMix64::new(4);
+        let axis = |rng: &mut SplitMix64| -> Axis {
+            let start = frame.center
+                + Vec3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
+            let dir = Vec3::new(rng.range(-1.0, 1.0), -1.0, rng.range(-1.0, 1.0)).normalize();
+            std::array::from_fn(|k| start + dir * (k as f32 * 0.05))
+        };
+        let accepted: Vec<Axis> = (0..40).map(|_| axis(&mut rng)).collect();
+        let cell = 0.12 * frame.radius;
+        let mut full = Occupancy::around(&frame, cell);
+        for a in &accepted {
+            full.add(a);
+        }
+        let bounded = Occupancy::of_axes(&frame, cell, accepted.iter());
+        assert!(bounded.values.len() < full.values.len() / 4);
+        let mut differing = 0;
+        for _ in 0..400 {
+            let q = axis(&mut rng);
+            if (full.occupied_fraction(&q) - bounded.occupied_fraction(&q)).abs()
+                > 1.5 / N_SAMPLES as f32
+            {
+                differing += 1;
+            }
+        }
+        assert!(
+            differing <= 4,
+            "{differing} of 400 queries differ by more than one sample"
+        );
+        for a in &accepted {
+            assert!(bounded.occupied_fraction(a) > 0.9);
+        }
+        assert!(Occupancy::of_axes(&frame, cell, std::iter::empty()).is_empty());
     }
 }

@@ -385,13 +385,11 @@ impl<'a> Engine<'a> {
         let keep: Vec<bool> = if accepted.is_empty() {
             vec![true; n]
         } else {
-            let mut occupancy = merge::Occupancy::around(
+            let occupancy = merge::Occupancy::of_axes(
                 &self.head.frame(),
                 self.config.merge_cell_relative * self.head.frame().radius,
+                accepted.iter().map(|s| &s.points),
             );
-            for strip in accepted {
-                occupancy.add(&strip.points);
-            }
             deformed
                 .iter()
                 .map(|axis| occupancy.occupied_fraction(axis) <= self.config.merge_threshold)
