@@ -163,6 +163,29 @@ impl Occupancy {
         occupied as f32 / axis.len() as f32
     }
 
+    /// Whether more than `threshold` of the samples of `axis` lie in occupied cells; stops counting
+    /// as soon as the answer is known.
+    pub fn overlaps(&self, axis: &Axis, threshold: f32) -> bool {
+        let n = axis.len();
+        let limit = (threshold * n as f32).floor() as usize;
+        let mut occupied = 0usize;
+        for (k, p) in axis.iter().enumerate() {
+            if self
+                .cell_of(*p)
+                .is_some_and(|c| self.values[self.index(c)] > OCCUPIED)
+            {
+                occupied += 1;
+                if occupied > limit {
+                    return true;
+                }
+            }
+            if occupied + (n - k - 1) <= limit {
+                return false;
+            }
+        }
+        false
+    }
+
     /// Whether any cell is occupied.
     pub fn is_empty(&self) -> bool {
         self.values.iter().all(|v| *v <= OCCUPIED)
@@ -212,6 +235,14 @@ mod tests {
         );
         for a in &accepted {
             assert!(bounded.occupied_fraction(a) > 0.9);
+            assert!(bounded.overlaps(a, 0.6));
+        }
+        for _ in 0..100 {
+            let q = axis(&mut rng);
+            assert_eq!(
+                bounded.overlaps(&q, 0.6),
+                bounded.occupied_fraction(&q) > 0.6
+            );
         }
         assert!(Occupancy::of_axes(&frame, cell, std::iter::empty()).is_empty());
     }

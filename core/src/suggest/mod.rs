@@ -392,7 +392,7 @@ impl<'a> Engine<'a> {
             );
             deformed
                 .iter()
-                .map(|axis| occupancy.occupied_fraction(axis) <= self.config.merge_threshold)
+                .map(|axis| !occupancy.overlaps(axis, self.config.merge_threshold))
                 .collect()
         };
 
