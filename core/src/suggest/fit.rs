@@ -88,16 +88,46 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
     out
 }
 
-struct Problem<'a> {
-    target: Vec<[f64; 3]>,
-    displacements: Vec<Vec<[f64; 3]>>,
-    mean_rel: Vec<[f64; 3]>,
-    _guide: &'a Axis,
+/// The least-squares objective of equation 6 in closed form. With `P'` the guide and `B'` the mean
+/// relative to the root and `d_k` the displacements, the residual `r = P' − t Σ α_k d_k − s B'` gives
+///
+/// `f = |P'|² − 2t αᵀg − 2s p + t² αᵀGα + 2ts αᵀh + s² q`
+///
+/// with the Gram matrix `G_kl = ⟨d_k, d_l⟩`, `g_k = ⟨P', d_k⟩`, `h_k = ⟨d_k, B'⟩`, `p = ⟨P', B'⟩` and
+/// `q = |B'|²`, all computed once per fit: each solver evaluation is then O(models²) instead of
+/// O(samples × models).
+struct Problem {
+    gram: Vec<Vec<f64>>,
+    g: Vec<f64>,
+    h: Vec<f64>,
+    c0: f64,
+    p: f64,
+    q: f64,
 }
 
-impl Problem<'_> {
+impl Problem {
+    fn new(target: &[[f64; 3]], displacements: &[Vec<[f64; 3]>], mean_rel: &[[f64; 3]]) -> Self {
+        let dot = |u: &[[f64; 3]], v: &[[f64; 3]]| -> f64 {
+            u.iter()
+                .zip(v)
+                .map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+                .sum()
+        };
+        Self {
+            gram: displacements
+                .iter()
+                .map(|dk| displacements.iter().map(|dl| dot(dk, dl)).collect())
+                .collect(),
+            g: displacements.iter().map(|d| dot(target, d)).collect(),
+            h: displacements.iter().map(|d| dot(d, mean_rel)).collect(),
+            c0: dot(target, target),
+            p: dot(target, mean_rel),
+            q: dot(mean_rel, mean_rel),
+        }
+    }
+
     fn unpack(&self, x: &[f64]) -> (f64, Vec<f64>, f64) {
-        let m = self.displacements.len();
+        let m = self.g.len();
         let t = x[0].clamp(-20.0, 20.0).exp();
         let s = x[m + 1].clamp(-20.0, 20.0).exp();
         let beta = &x[1..=m];
@@ -107,73 +137,55 @@ impl Problem<'_> {
         (t, e.into_iter().map(|v| v / sum).collect(), s)
     }
 
-    /// Residual r_k = target_k − t Σ α d_k − s B'_k, and the blended displacement A_k = Σ α d_k
-    /// (fixed-size: no allocation in the solver's inner loop).
-    fn residual(
-        &self,
-        t: f64,
-        alpha: &[f64],
-        s: f64,
-    ) -> ([[f64; 3]; FIT_SAMPLES], [[f64; 3]; FIT_SAMPLES]) {
-        let mut r = [[0.0; 3]; FIT_SAMPLES];
-        let mut a = [[0.0; 3]; FIT_SAMPLES];
-        for (d, w) in self.displacements.iter().zip(alpha) {
-            for k in 0..FIT_SAMPLES {
-                for c in 0..3 {
-                    a[k][c] += w * d[k][c];
-                }
-            }
-        }
-        for k in 0..FIT_SAMPLES {
-            for c in 0..3 {
-                r[k][c] = self.target[k][c] - t * a[k][c] - s * self.mean_rel[k][c];
-            }
-        }
-        (r, a)
+    /// `(αᵀg, αᵀh, Gα, αᵀGα)`.
+    fn terms(&self, alpha: &[f64]) -> (f64, f64, Vec<f64>, f64) {
+        let ag: f64 = alpha.iter().zip(&self.g).map(|(a, b)| a * b).sum();
+        let ah: f64 = alpha.iter().zip(&self.h).map(|(a, b)| a * b).sum();
+        let g_alpha: Vec<f64> = self
+            .gram
+            .iter()
+            .map(|row| row.iter().zip(alpha).map(|(a, b)| a * b).sum())
+            .collect();
+        let aga: f64 = alpha.iter().zip(&g_alpha).map(|(a, b)| a * b).sum();
+        (ag, ah, g_alpha, aga)
     }
 }
 
-/// Samples that enter the fit: all but the (fixed) root.
-const FIT_SAMPLES: usize = N_SAMPLES - 1;
-
-impl CostFunction for Problem<'_> {
+impl CostFunction for Problem {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
         let (t, alpha, s) = self.unpack(x);
-        let (r, _) = self.residual(t, &alpha, s);
-        Ok(r.iter().flatten().map(|v| v * v).sum())
+        let (ag, ah, _, aga) = self.terms(&alpha);
+        let f = self.c0 - 2.0 * t * ag - 2.0 * s * self.p
+            + t * t * aga
+            + 2.0 * t * s * ah
+            + s * s * self.q;
+        // Rounding can take a perfect fit a hair below zero.
+        Ok(f.max(0.0))
     }
 }
 
-impl Gradient for Problem<'_> {
+impl Gradient for Problem {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, ArgminError> {
-        let m = self.displacements.len();
+        let m = self.g.len();
         let (t, alpha, s) = self.unpack(x);
-        let (r, a) = self.residual(t, &alpha, s);
-        let dot = |u: &[[f64; 3]], v: &[[f64; 3]]| -> f64 {
-            u.iter()
-                .zip(v)
-                .map(|(p, q)| p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
-                .sum()
-        };
-        let df_dt = -2.0 * dot(&r, &a);
-        let df_ds = -2.0 * dot(&r, &self.mean_rel);
-        let df_dalpha: Vec<f64> = self
-            .displacements
-            .iter()
-            .map(|d| -2.0 * t * dot(&r, d))
+        let (ag, ah, g_alpha, aga) = self.terms(&alpha);
+        let df_dt = -2.0 * ag + 2.0 * t * aga + 2.0 * s * ah;
+        let df_ds = -2.0 * self.p + 2.0 * t * ah + 2.0 * s * self.q;
+        let df_dalpha: Vec<f64> = (0..m)
+            .map(|k| -2.0 * t * self.g[k] + 2.0 * t * t * g_alpha[k] + 2.0 * t * s * self.h[k])
             .collect();
         let weighted: f64 = df_dalpha.iter().zip(&alpha).map(|(g, w)| g * w).sum();
-        let mut g = vec![0.0; m + 2];
-        g[0] = df_dt * t;
+        let mut grad = vec![0.0; m + 2];
+        grad[0] = df_dt * t;
         for j in 0..m {
-            g[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
+            grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
         }
-        g[m + 1] = df_ds * s;
-        Ok(g)
+        grad[m + 1] = df_ds * s;
+        Ok(grad)
     }
 }
 
@@ -194,15 +206,13 @@ pub fn fit_key_strip(
     }
     let to64 = |v: Vec3| [f64::from(v.x), f64::from(v.y), f64::from(v.z)];
     // The root sample is fixed by construction; fit the other samples.
-    let problem = Problem {
-        target: (1..N_SAMPLES).map(|k| to64(guide[k] - root)).collect(),
-        displacements: models
-            .iter()
-            .map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect())
-            .collect(),
-        mean_rel: (1..N_SAMPLES).map(|k| to64(mean[k] - root)).collect(),
-        _guide: guide,
-    };
+    let target: Vec<[f64; 3]> = (1..N_SAMPLES).map(|k| to64(guide[k] - root)).collect();
+    let displacements: Vec<Vec<[f64; 3]>> = models
+        .iter()
+        .map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect())
+        .collect();
+    let mean_rel: Vec<[f64; 3]> = (1..N_SAMPLES).map(|k| to64(mean[k] - root)).collect();
+    let problem = Problem::new(&target, &displacements, &mean_rel);
     // Start near the matched model (its weight e² times the others'), at unit scales: usually close
     // to the optimum, while every other model stays reachable.
     let mut init = vec![0.0f64; n_models + 2];
