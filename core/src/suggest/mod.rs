@@ -290,95 +290,82 @@ impl<'a> Engine<'a> {
             .map(|j| key_fits.iter().position(|k| k.strip as usize == j))
             .collect();
 
-        // Coefficient propagation and blending.
+        // Coefficient propagation (eq. 7), blending and deformation (eq. 8) in one pass per strip.
+        // The key strips are blended first: their deformation toward the guides is what every
+        // other strip's propagated displacement is made of.
         let base = Coefficients::of_model(n_models, 0);
-        let mut blended: Vec<Axis> = Vec::with_capacity(n);
         let mut refs: Vec<&Axis> = Vec::with_capacity(n_models);
+        let mut blend_strip = |j: usize, c: &Coefficients| -> Axis {
+            refs.clear();
+            refs.extend(style.models.iter().map(|m| &m[j]));
+            fit::blend(&refs, &prepared.means[j], style.strips[j].root, c)
+        };
+        let displacements: Vec<[Vec3; N_SAMPLES]> = key_fits
+            .iter()
+            .map(|key| {
+                let guide = &guides[key.guide].points;
+                let v = blend_strip(key.strip as usize, &key.coefficients);
+                std::array::from_fn(|k| (guide[k] - v[k]) * root_fixed_weight(k))
+            })
+            .collect();
         let mut coefficients = Coefficients {
             t: 0.0,
             alpha: vec![0.0; n_models],
             s: 0.0,
         };
+        let mut deformed: Vec<Axis> = Vec::with_capacity(n);
         for j in 0..n {
-            let c = match key_of[j] {
-                Some(k) => &key_fits[k].coefficients,
-                None => {
-                    let mut total = default_weight;
-                    coefficients.t = default_weight * base.t;
-                    coefficients.s = default_weight * base.s;
-                    for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
-                        *a = default_weight * b;
-                    }
-                    for (key, kernel) in key_fits.iter().zip(&kernels) {
-                        let w = kernel[j];
-                        total += w;
-                        coefficients.t += w * key.coefficients.t;
-                        coefficients.s += w * key.coefficients.s;
-                        for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
-                            *a += w * b;
-                        }
-                    }
-                    coefficients.t /= total;
-                    coefficients.s /= total;
-                    // Drop blend weights under 1 % and renormalise: the blend then touches only
-                    // the few models that matter (a large share of the time at 2,000 strips).
-                    let mut kept = 0.0;
-                    for a in &mut coefficients.alpha {
-                        *a /= total;
-                        if *a < 0.01 {
-                            *a = 0.0;
-                        }
-                        kept += *a;
-                    }
-                    if kept > 0.0 {
-                        for a in &mut coefficients.alpha {
-                            *a /= kept;
-                        }
-                    }
-                    &coefficients
+            if let Some(k) = key_of[j] {
+                let mut axis = blend_strip(j, &key_fits[k].coefficients);
+                for (p, d) in axis.iter_mut().zip(&displacements[k]) {
+                    *p += *d;
                 }
-            };
-            refs.clear();
-            refs.extend(style.models.iter().map(|m| &m[j]));
-            blended.push(fit::blend(
-                &refs,
-                &prepared.means[j],
-                style.strips[j].root,
-                c,
-            ));
-        }
-
-        // Deformation toward the guides (eq. 8), propagated like the coefficients.
-        let displacements: Vec<[Vec3; N_SAMPLES]> = key_fits
-            .iter()
-            .map(|key| {
-                let guide = &guides[key.guide].points;
-                let v = &blended[key.strip as usize];
-                std::array::from_fn(|k| (guide[k] - v[k]) * root_fixed_weight(k))
-            })
-            .collect();
-        let mut deformed = blended;
-        for (j, axis) in deformed.iter_mut().enumerate() {
-            match key_of[j] {
-                Some(k) => {
-                    for (p, d) in axis.iter_mut().zip(&displacements[k]) {
-                        *p += *d;
-                    }
-                }
-                None => {
-                    let total: f32 =
-                        default_weight + kernels.iter().map(|kern| kern[j]).sum::<f32>();
-                    for (kern, disp) in kernels.iter().zip(&displacements) {
-                        let w = kern[j] / total;
-                        if w < 1e-6 {
-                            continue;
-                        }
-                        for (p, d) in axis.iter_mut().zip(disp) {
-                            *p += *d * w;
-                        }
-                    }
+                deformed.push(axis);
+                continue;
+            }
+            let mut total = default_weight;
+            coefficients.t = default_weight * base.t;
+            coefficients.s = default_weight * base.s;
+            for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
+                *a = default_weight * b;
+            }
+            for (key, kernel) in key_fits.iter().zip(&kernels) {
+                let w = kernel[j];
+                total += w;
+                coefficients.t += w * key.coefficients.t;
+                coefficients.s += w * key.coefficients.s;
+                for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
+                    *a += w * b;
                 }
             }
+            coefficients.t /= total;
+            coefficients.s /= total;
+            // Drop blend weights under 1 % and renormalise: the blend then touches only the few
+            // models that matter.
+            let mut kept = 0.0;
+            for a in &mut coefficients.alpha {
+                *a /= total;
+                if *a < 0.01 {
+                    *a = 0.0;
+                }
+                kept += *a;
+            }
+            if kept > 0.0 {
+                for a in &mut coefficients.alpha {
+                    *a /= kept;
+                }
+            }
+            let mut axis = blend_strip(j, &coefficients);
+            for (kern, disp) in kernels.iter().zip(&displacements) {
+                let w = kern[j] / total;
+                if w < 1e-6 {
+                    continue;
+                }
+                for (p, d) in axis.iter_mut().zip(disp) {
+                    *p += *d * w;
+                }
+            }
+            deformed.push(axis);
         }
 
         // Merging with accepted hair.
