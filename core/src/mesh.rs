@@ -143,10 +143,11 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
             let (offset, derivative) = cross_section(u, half_width, strip.curvature);
             mesh.positions
                 .push(strip.points[i] + frame.r * offset.x + frame.n * offset.y);
-            let across = frame.r * derivative.x + frame.n * derivative.y;
-            let normal = frame.d.cross(across);
-            mesh.normals.push(if normal.length_squared() > 1e-20 {
-                normal.normalize()
+            // d × (r·a + n·b) = a·n − b·r for the right-handed frame (d, r, n): the normal in closed
+            // form, normalised by the length of (a, b).
+            let length_squared = derivative.length_squared();
+            mesh.normals.push(if length_squared > 1e-20 {
+                (frame.n * derivative.x - frame.r * derivative.y) * (1.0 / length_squared.sqrt())
             } else {
                 frame.n
             });
