@@ -345,9 +345,85 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
         Some(world.head.mesh()),
     )?;
     println!("scalp-medium-middle (obj)        -> {}", files[0].display());
+    demo_suggestion_and_pictures(&world, out)?;
     println!(
         "demo finished in {:.2} s; open the .glb files in any glTF viewer",
         t0.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+/// The demo's second half: a suggestion for drawn guides, and pictures where rendering works.
+fn demo_suggestion_and_pictures(world: &World, out: &std::path::Path) -> Result<()> {
+    use crate::render::camera::{Camera, View};
+    use crate::render::{Renderer, Scene, encode_png};
+    use hairbrush_core::brush::GuidesFile;
+    use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+
+    let guides = GuidesFile::from_json(include_bytes!("../docs/guides/guides-ponytail.json"))?;
+    let strips = guides.strips(&world.head)?;
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let t0 = Instant::now();
+    let suggestion = engine.suggest(&strips, &[], &NearestStripBaseline, None)?;
+    println!(
+        "suggestion for {} drawn guides: {} ({} strips, guide fit {:.3} vs {:.3} unfitted) in {:.1} ms",
+        strips.len(),
+        suggestion.style_id,
+        suggestion.strips.len(),
+        suggestion.guide_fit,
+        suggestion.default_fit,
+        t0.elapsed().as_secs_f64() * 1e3
+    );
+    let mesh = hairbrush_core::mesh::mesh_strips(
+        &suggestion.strips,
+        crate::export::EXPORT_CROSS_VERTICES,
+    )?;
+    write_meshes(&out.join("suggestion.glb"), &mesh, Some(world.head.mesh()))?;
+    let renderer = match Renderer::new() {
+        Ok(r) => r,
+        Err(e) => {
+            println!("pictures skipped: {e:#}");
+            return Ok(());
+        }
+    };
+    let frame = world.head.frame();
+    let lo = frame.center - hairbrush_core::glam::Vec3::new(1.4, 3.0, 1.4) * frame.radius;
+    let hi = frame.center + hairbrush_core::glam::Vec3::new(1.4, 1.2, 1.4) * frame.radius;
+    let pictures: [(&str, View, Scene<'_>); 2] = [
+        (
+            "suggestion.png",
+            View::Left,
+            Scene {
+                head: Some(world.head.mesh()),
+                hint: &suggestion.strips,
+                hint_opacity: 0.45,
+                guides: &strips,
+                hair_tint: [1.0; 3],
+                ..Scene::default()
+            },
+        ),
+        (
+            "accepted.png",
+            View::ThreeQuarter,
+            Scene {
+                head: Some(world.head.mesh()),
+                hair: &suggestion.strips,
+                hair_tint: [1.0; 3],
+                ..Scene::default()
+            },
+        ),
+    ];
+    for (name, view, scene) in pictures {
+        let camera = Camera::framing(lo, hi, view.direction(), &frame);
+        let pixels = renderer.render(&scene, &camera, 512, 512)?;
+        let path = out.join(name);
+        std::fs::write(&path, encode_png(&pixels, 512, 512)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "rendered {} on {}",
+            path.display(),
+            renderer.adapter_description()
+        );
+    }
     Ok(())
 }

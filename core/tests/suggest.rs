@@ -437,3 +437,35 @@ fn manual_deformation_keeps_roots_and_propagates() {
     assert!(deform_strips(head, &mut alone, &[usize::MAX], offset, false, 0.3).is_err());
     assert!(deform_strips(head, &mut alone, &[chosen], Vec3::NAN, false, 0.3).is_err());
 }
+
+/// Regression: hand-drawn guides unlike every model once drove the displacement scale t to 8 and
+/// more; propagated to the whole style, it threw loops in front of the face. Suggested strips must
+/// stay no longer than the style's own strips (the loops made them longer).
+#[test]
+fn issue_unbounded_blend_scale_made_loops() {
+    let (head, db) = world();
+    let engine = Engine::new(head, db, SuggestConfig::default());
+    let file = hairbrush_core::brush::GuidesFile::from_json(include_bytes!(
+        "../../app/docs/guides/guides-ponytail.json"
+    ))
+    .expect("guides parse");
+    let guides = file.strips(head).expect("strips");
+    let s = engine
+        .suggest(&guides, &[], &NearestStripBaseline, None)
+        .expect("suggests");
+    let style = &db.styles[s.style];
+    let mut worst = 0.0f32;
+    for (strip, &j) in s.strips.iter().zip(&s.source) {
+        let longest = style
+            .models
+            .iter()
+            .map(|m| axis_length(&m[j as usize]))
+            .fold(0.0, f32::max);
+        worst = worst.max(axis_length(&strip.points) / longest);
+    }
+    // Measured: 0.89 with t bounded to [0, 2]; 1.24 with t effectively unbounded.
+    assert!(
+        worst < 1.15,
+        "a suggested strip is {worst:.2} times longer than its longest model"
+    );
+}

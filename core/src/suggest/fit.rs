@@ -2,7 +2,8 @@
 //! `P ≈ root + t Σ_k α_k d_k + s (B − root)` with `d_k = c_k − B`, solved with argmin's L-BFGS.
 //!
 //! Constraints by reparametrisation, not projection: `α = softmax(β)` lies on the simplex exactly
-//! (α ∈ [0, 1], Σα = 1), `t = exp(τ)` and `s = exp(ς)` are positive. The problem is then smooth and
+//! (α ∈ [0, 1], Σα = 1); `t` and `s` are positive and bounded ([`T_RANGE`], [`S_RANGE`]) through
+//! scaled sigmoids. The problem is then smooth and
 //! unconstrained, which is what L-BFGS with a Moré–Thuente line search handles well; a projection
 //! would make the objective non-smooth at the bounds and break the curvature pairs L-BFGS relies on.
 //!
@@ -88,6 +89,26 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
     out
 }
 
+/// Range of the displacement scale t. The paper keeps α in [0, 1] "to avoid unstable
+/// extrapolations"; an unbounded t would bring them back (a guide unlike every model drives t to 8 or
+/// more, and propagation spreads that to every strip), so t is bounded too, and what blending cannot
+/// reach is left to the deformation step, as the paper intends.
+pub const T_RANGE: (f64, f64) = (0.0, 2.0);
+/// Range of the mean-shape scale s about the root.
+pub const S_RANGE: (f64, f64) = (0.6, 1.5);
+
+/// `lo + (hi − lo)·sigmoid(x)` and its derivative: a smooth map of the real line onto the range.
+fn bounded(x: f64, (lo, hi): (f64, f64)) -> (f64, f64) {
+    let sig = 1.0 / (1.0 + (-x.clamp(-40.0, 40.0)).exp());
+    (lo + (hi - lo) * sig, (hi - lo) * sig * (1.0 - sig))
+}
+
+/// The parameter that `bounded` maps to `value` (inside the range).
+fn unbounded(value: f64, (lo, hi): (f64, f64)) -> f64 {
+    let sig = ((value - lo) / (hi - lo)).clamp(1e-6, 1.0 - 1e-6);
+    (sig / (1.0 - sig)).ln()
+}
+
 /// The least-squares objective of equation 6 in closed form. With `P'` the guide and `B'` the mean
 /// relative to the root and `d_k` the displacements, the residual `r = P' − t Σ α_k d_k − s B'` gives
 ///
@@ -128,8 +149,8 @@ impl Problem {
 
     fn unpack(&self, x: &[f64]) -> (f64, Vec<f64>, f64) {
         let m = self.g.len();
-        let t = x[0].clamp(-20.0, 20.0).exp();
-        let s = x[m + 1].clamp(-20.0, 20.0).exp();
+        let t = bounded(x[0], T_RANGE).0;
+        let s = bounded(x[m + 1], S_RANGE).0;
         let beta = &x[1..=m];
         let max = beta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let e: Vec<f64> = beta.iter().map(|b| (b - max).exp()).collect();
@@ -180,11 +201,11 @@ impl Gradient for Problem {
             .collect();
         let weighted: f64 = df_dalpha.iter().zip(&alpha).map(|(g, w)| g * w).sum();
         let mut grad = vec![0.0; m + 2];
-        grad[0] = df_dt * t;
+        grad[0] = df_dt * bounded(x[0], T_RANGE).1;
         for j in 0..m {
             grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
         }
-        grad[m + 1] = df_ds * s;
+        grad[m + 1] = df_ds * bounded(x[m + 1], S_RANGE).1;
         Ok(grad)
     }
 }
@@ -216,6 +237,8 @@ pub fn fit_key_strip(
     // Start near the matched model (its weight e² times the others'), at unit scales: usually close
     // to the optimum, while every other model stays reachable.
     let mut init = vec![0.0f64; n_models + 2];
+    init[0] = unbounded(1.0, T_RANGE);
+    init[n_models + 1] = unbounded(1.0, S_RANGE);
     if let Some(b) = init.get_mut(1 + start_model.min(n_models - 1)) {
         *b = 2.0;
     }

@@ -36,6 +36,10 @@ pub struct SuggestConfig {
     /// Distance (in σ) at which a basis weighs as much toward the base model (and no deformation) as
     /// toward a key strip: far from every guide the suggestion falls back to the default model.
     pub default_distance_sigmas: f32,
+    /// The same for deformation: displacements are local corrections, so they fade out much closer
+    /// to the keys than the blend coefficients do (a strip far from every guide keeps its blended
+    /// shape instead of inheriting a distant guide's displacement).
+    pub deform_default_distance_sigmas: f32,
     /// L-BFGS settings.
     pub fit: FitConfig,
     /// Occupancy grid cell, relative to the cranium radius.
@@ -52,6 +56,7 @@ impl Default for SuggestConfig {
             max_guides: 6,
             sigma_relative: 0.84,
             default_distance_sigmas: 8.0,
+            deform_default_distance_sigmas: 2.0,
             fit: FitConfig::default(),
             merge_cell_relative: 0.12,
             merge_threshold: 0.6,
@@ -276,6 +281,7 @@ impl<'a> Engine<'a> {
 
         // Kernel weights of every basis to every key (eq. 7), from d_SM between mean shapes.
         let default_weight = libm::expf(-self.config.default_distance_sigmas);
+        let deform_default_weight = libm::expf(-self.config.deform_default_distance_sigmas);
         let kernels: Vec<Vec<f32>> = key_fits
             .iter()
             .map(|key| {
@@ -356,8 +362,9 @@ impl<'a> Engine<'a> {
                 }
             }
             let mut axis = blend_strip(j, &coefficients);
+            let deform_total = total - default_weight + deform_default_weight;
             for (kern, disp) in kernels.iter().zip(&displacements) {
-                let w = kern[j] / total;
+                let w = kern[j] / deform_total;
                 if w < 1e-6 {
                     continue;
                 }
