@@ -39,16 +39,9 @@ impl Occupancy {
     /// An empty grid around a head: wide enough for long hair (down to six cranium radii below the
     /// centre), cells of `cell` units.
     pub fn around(frame: &HeadFrame, cell: f32) -> Self {
-        let r = frame.radius;
-        let origin = frame.center + Vec3::new(-4.0 * r, -6.5 * r, -4.0 * r);
-        let extent = Vec3::new(8.0 * r, 9.5 * r, 8.0 * r);
-        let dims = [0, 1, 2].map(|a| (extent[a] / cell).ceil() as usize + 1);
-        Self {
-            origin,
-            cell,
-            dims,
-            values: vec![0.0; dims[0] * dims[1] * dims[2]],
-        }
+        let mut grid = Self::lattice(frame, cell);
+        grid.values = vec![0.0; grid.dims[0] * grid.dims[1] * grid.dims[2]];
+        grid
     }
 
     /// The grid of [`Occupancy::around`] with `axes` added, allocated only over the cells they can
