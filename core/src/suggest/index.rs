@@ -305,11 +305,7 @@ impl PreparedStyle {
                 break;
             }
             let (j, i) = (candidate.model as usize, candidate.strip as usize);
-            let (axis, length) = if candidate.model == u32::MAX {
-                (&self.means[i], self.mean_lengths[i])
-            } else {
-                (&style.models[j][i], self.lengths[j][i])
-            };
+            let (axis, length) = (&style.models[j][i], self.lengths[j][i]);
             // d_SM ≥ ΔL · key distance: skip the exact distance when even that cannot win.
             let length_factor = crate::distance::length_factor(query_length, length);
             if key_d * length_factor > best.map_or(cap, |b| b.distance.min(cap)) {

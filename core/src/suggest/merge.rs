@@ -57,7 +57,7 @@ impl Occupancy {
         let mut hi = [0usize; 3];
         for axis in axes.clone() {
             for p in axis {
-                if let Some(c) = full.cell_of_lattice(*p) {
+                if let Some(c) = full.cell_of(*p) {
                     for a in 0..3 {
                         lo[a] = lo[a].min(c[a]);
                         hi[a] = hi[a].max(c[a]);
@@ -100,15 +100,6 @@ impl Occupancy {
             dims,
             values: Vec::new(),
         }
-    }
-
-    fn cell_of_lattice(&self, p: Vec3) -> Option<[usize; 3]> {
-        let local = (p - self.origin) / self.cell;
-        if !local.is_finite() || local.min_element() < 0.0 {
-            return None;
-        }
-        let c = [local.x as usize, local.y as usize, local.z as usize];
-        (c[0] < self.dims[0] && c[1] < self.dims[1] && c[2] < self.dims[2]).then_some(c)
     }
 
     fn cell_of(&self, p: Vec3) -> Option<[usize; 3]> {
