@@ -570,6 +570,14 @@ impl Head {
                 return (q, false);
             }
         }
+        // Thin parts and the neck cut: where even the trilinear field puts `p` two cells beyond the
+        // clearance, `push_out_fast` would leave it where it is (it trusts the field that far out),
+        // so the exact local test is not needed.
+        if !self.level_set.is_below(p)
+            && self.level_set.signed_distance(p) > clearance + 2.0 * self.level_set.cell()
+        {
+            return (p, false);
+        }
         let q = self.push_out_fast(p, clearance);
         let inside = if self.level_set.is_below(q) {
             self.level_set.signed_distance(q) < 0.0
@@ -577,6 +585,33 @@ impl Head {
             self.signed_distance_local(q).0 < 0.0
         };
         (q, inside)
+    }
+
+    /// [`Head::resolve_collision`] for every sample of a strip axis but the root; returns how many
+    /// samples are still inside. The distance field is 1-Lipschitz, so a sample within
+    /// `L − clearance` of a sample whose distance is at least `L` is clear without a lookup: along a
+    /// strip that leaves the head most samples are cleared by a squared-distance test.
+    pub fn resolve_axis_collision(&self, axis: &mut [Vec3], clearance: f32) -> usize {
+        let mut inside = 0usize;
+        // The last sample known clear, and the square of how far from it others are clear too.
+        let mut anchor = Vec3::ZERO;
+        let mut clear_radius_squared = -1.0f32;
+        for p in axis.iter_mut().skip(1) {
+            if (*p - anchor).length_squared() <= clear_radius_squared {
+                continue;
+            }
+            let bound = self.level_set.lower_bound(*p);
+            if bound >= clearance {
+                anchor = *p;
+                let slack = bound - clearance;
+                clear_radius_squared = slack * slack;
+                continue;
+            }
+            let (q, still_inside) = self.resolve_collision(*p, clearance);
+            *p = q;
+            inside += usize::from(still_inside);
+        }
+        inside
     }
 
     /// `p` if it lies at least `clearance` outside the head; otherwise its projection onto the surface,
@@ -859,6 +894,63 @@ mod tests {
         let far = c + Vec3::new(0.0, 3.0, 0.0);
         assert_eq!(h.push_out_of_head(far, 0.01), far);
         assert!(h.project_to_scalp(Vec3::NAN).is_none());
+    }
+
+    #[test]
+    fn axis_collision_clears_every_sample_and_leaves_clear_ones_alone() {
+        let h = head();
+        let c = h.frame().center;
+        let r = h.frame().radius;
+        let mut rng = SplitMix64::new(21);
+        let clearance = 0.01;
+        let (mut n_inside_before, mut n_clear) = (0usize, 0usize);
+        for _ in 0..100 {
+            // Random walks from inside the cranium out past the head, through it and beside it.
+            let mut p = c + Vec3::new(
+                rng.range(-0.6, 0.6),
+                rng.range(-0.4, 0.6),
+                rng.range(-0.6, 0.6),
+            ) * r;
+            let step = Vec3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 0.3),
+                rng.range(-1.0, 1.0),
+            )
+            .normalize()
+                * r
+                * 0.12;
+            let mut axis = [Vec3::ZERO; 30];
+            for q in &mut axis {
+                *q = p;
+                p += step;
+            }
+            let before = axis;
+            let inside = h.resolve_axis_collision(&mut axis, clearance);
+            assert_eq!(inside, 0);
+            for (k, (a, b)) in axis.iter().zip(&before).enumerate().skip(1) {
+                // Under the neck cut the head goes on as the extruded level set.
+                let distance = |q: Vec3| {
+                    if h.level_set().is_below(q) {
+                        h.level_set().signed_distance(q)
+                    } else {
+                        h.signed_distance_exact(q)
+                    }
+                };
+                let after = distance(*a);
+                assert!(after > 0.0, "sample {k} {b} -> {a} still inside ({after})");
+                n_inside_before += usize::from(distance(*b) < 0.0);
+                if distance(*b) > clearance + 0.05 {
+                    n_clear += 1;
+                    assert_eq!(a, b, "sample {k} was clear and moved");
+                }
+            }
+            assert_eq!(axis[0], before[0], "the root is never moved");
+        }
+        // The walks exercise both paths.
+        assert!(
+            n_inside_before > 200 && n_clear > 500,
+            "{n_inside_before} {n_clear}"
+        );
     }
 
     #[test]

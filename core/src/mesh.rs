@@ -103,16 +103,6 @@ pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// Offset of cross-section parameter `u ∈ [-1, 1]` from the axis, in the frame's (r, n) coordinates,
-/// and the derivative of that offset with respect to `u`.
-fn cross_section(u: f32, half_width: f32, curvature: f32) -> (Vec2, Vec2) {
-    let rise = curvature * half_width;
-    (
-        Vec2::new(half_width * u, rise * u * u),
-        Vec2::new(half_width, 2.0 * rise * u),
-    )
-}
-
 /// The U-shaped mesh of one strip with `n_cross ≥ 2` vertices across each of its [`N_SAMPLES`] rows.
 pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
     let mut mesh = Mesh::default();
@@ -130,26 +120,36 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
         });
     }
     let base = mesh.positions.len() as u32;
-    let mut cross = [(0.0f32, 0.0f32); 64];
-    for (j, c) in cross.iter_mut().enumerate().take(n_cross) {
+    // Per cross vertex j, with u ∈ [-1, 1]: the offset is half_width · (u, c·u²) in (r, n), and the
+    // normal d × (r·a + n·b) = a·n − b·r of the derivative (a, b) = half_width · (1, 2c·u), normalised,
+    // which does not depend on the width: both are precomputed once per strip.
+    let c = strip.curvature;
+    let mut cross = [(0.0f32, Vec2::ZERO, Vec2::ZERO); 64];
+    for (j, slot) in cross.iter_mut().enumerate().take(n_cross) {
         let s = j as f32 / (n_cross - 1) as f32;
-        *c = (s, 2.0 * s - 1.0);
+        let u = 2.0 * s - 1.0;
+        let derivative = Vec2::new(1.0, 2.0 * c * u);
+        *slot = (
+            s,
+            Vec2::new(u, c * u * u),
+            derivative * (1.0 / derivative.length()),
+        );
     }
     for i in 0..N_SAMPLES {
         let frame = strip.frames[i];
         let half_width = strip.widths[i] * 0.5;
+        let p = strip.points[i];
         let v = i as f32 / (N_SAMPLES - 1) as f32;
-        for &(s, u) in &cross[..n_cross] {
-            let (offset, derivative) = cross_section(u, half_width, strip.curvature);
+        // A zero width collapses the row onto the axis: its normals are the frame's.
+        let flat = half_width * half_width <= 1e-20;
+        for &(s, profile, normal) in &cross[..n_cross] {
+            let offset = profile * half_width;
             mesh.positions
-                .push(strip.points[i] + frame.r * offset.x + frame.n * offset.y);
-            // d × (r·a + n·b) = a·n − b·r for the right-handed frame (d, r, n): the normal in closed
-            // form, normalised by the length of (a, b).
-            let length_squared = derivative.length_squared();
-            mesh.normals.push(if length_squared > 1e-20 {
-                (frame.n * derivative.x - frame.r * derivative.y) * (1.0 / length_squared.sqrt())
-            } else {
+                .push(p + frame.r * offset.x + frame.n * offset.y);
+            mesh.normals.push(if flat {
                 frame.n
+            } else {
+                frame.n * normal.x - frame.r * normal.y
             });
             mesh.uvs.push(Vec2::new(s, v));
         }

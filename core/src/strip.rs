@@ -265,7 +265,19 @@ pub fn bishop_frames_into(points: &[Vec3], normal_hint: Vec3, frames: &mut [Fram
         } else {
             n_l
         };
-        frames[i] = orthonormal_frame(ti, ni);
+        // Both reflections are orthogonal maps, so `ni` is already a unit vector perpendicular to
+        // `ti` up to rounding; re-orthonormalise only if rounding has drifted (it never does over a
+        // strip's samples in practice, and the test is cheaper than the square root it saves).
+        let drift = ni.dot(ti).abs().max((ni.length_squared() - 1.0).abs());
+        frames[i] = if drift > 1e-5 {
+            orthonormal_frame(ti, ni)
+        } else {
+            Frame {
+                d: ti,
+                r: ni.cross(ti),
+                n: ni,
+            }
+        };
     }
 }
 

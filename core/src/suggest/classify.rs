@@ -4,6 +4,8 @@
 
 use super::index::DbIndex;
 use crate::strip::{Axis, axis_length};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 
 /// A style and its score (higher is better: a probability, or a negated distance).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,12 +54,14 @@ fn round_score(x: f32) -> f32 {
 /// The baseline: for each style, the sum over guides of d_SM to the nearest outer strip of any of its
 /// models (base or variation); the score is the negated sum.
 ///
-/// Best-first branch and bound: every style first gets a cheap lower bound of its total (the key
-/// distance to the nearest box of a basis's keys, [`super::index::PreparedStyle::basis_lower_bound`]);
-/// styles are then scored
-/// exactly in increasing order of that bound, each search capped by the fifth best total found so
-/// far, and scoring stops once a bound reaches it. The top five are exact; every other style is
-/// ranked by a lower bound of its total that is still worse than all of them. Deterministic.
+/// Best-first branch and bound over two levels of lower bounds: every style first gets the key
+/// distance to the box around all its bases ([`super::index::PreparedStyle::style_lower_bound`], one
+/// box test per guide); a style whose turn comes gets the tighter distance to the nearest box of one
+/// basis ([`super::index::PreparedStyle::basis_lower_bound`]) and goes back in the queue; when its
+/// turn comes again it is scored exactly, the search capped by the fifth best total found so far.
+/// Scoring stops once a bound reaches that total. The top five are exact; every other style is
+/// ranked by a lower bound of its total that is still worse than all of them. Deterministic: the
+/// queue is ordered by (bound, level, style index).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NearestStripBaseline;
 
@@ -72,23 +76,20 @@ impl StyleClassifier for NearestStripBaseline {
     fn scores(&self, guides: &[Axis], index: &DbIndex<'_>) -> Vec<StyleScore> {
         let lengths: Vec<f32> = guides.iter().map(axis_length).collect();
         let keys: Vec<[f32; 9]> = guides.iter().map(super::index::strip_key).collect();
-        let mut order: Vec<(f32, usize)> = index
+        // Bounds are sums of non-negative distances, so their bit patterns order like the values.
+        let mut queue: BinaryHeap<Reverse<(u32, u8, usize)>> = index
             .styles
             .iter()
             .enumerate()
             .map(|(k, prepared)| {
-                (
-                    keys.iter()
-                        .map(|key| prepared.basis_lower_bound(key))
-                        .sum::<f32>(),
-                    k,
-                )
+                let bound: f32 = keys.iter().map(|key| prepared.style_lower_bound(key)).sum();
+                Reverse((bound.max(0.0).to_bits(), 0, k))
             })
             .collect();
-        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut exact_totals: Vec<f32> = Vec::new();
         let mut out = Vec::with_capacity(index.styles.len());
-        for (bound, k) in order {
+        while let Some(Reverse((bits, level, k))) = queue.pop() {
+            let bound = f32::from_bits(bits);
             let prepared = &index.styles[k];
             let threshold = if exact_totals.len() >= EXACT_TOP {
                 exact_totals[EXACT_TOP - 1]
@@ -100,6 +101,11 @@ impl StyleClassifier for NearestStripBaseline {
                     style: prepared.style_index,
                     score: -bound,
                 });
+                continue;
+            }
+            if level == 0 {
+                let tight: f32 = keys.iter().map(|key| prepared.basis_lower_bound(key)).sum();
+                queue.push(Reverse((tight.max(bound).to_bits(), 1, k)));
                 continue;
             }
             let mut total = 0.0f32;

@@ -112,6 +112,8 @@ pub struct PreparedStyle {
     /// For each outer basis (in `mean_key_strips` order), the bounding box of its models' keys: the
     /// key distance to the box bounds d_SM to every model of the basis from below.
     pub basis_boxes: Vec<([f32; 9], [f32; 9])>,
+    /// The bounding box of all of `basis_boxes`: one box test bounds the whole style.
+    pub style_box: ([f32; 9], [f32; 9]),
     /// `model_keys[model][strip]`: the key of every strip of every model.
     pub model_keys: Vec<Vec<[f32; 9]>>,
     /// Rows of d_SM between mean shapes (eq. 7), computed the first time a basis is a key and kept:
@@ -169,7 +171,7 @@ impl PreparedStyle {
             .iter()
             .map(|m| m.iter().map(strip_key).collect())
             .collect();
-        let basis_boxes = mean_key_strips
+        let basis_boxes: Vec<([f32; 9], [f32; 9])> = mean_key_strips
             .iter()
             .map(|&i| {
                 let mut lo = [f32::INFINITY; 9];
@@ -183,6 +185,16 @@ impl PreparedStyle {
                 (lo, hi)
             })
             .collect();
+        let style_box = basis_boxes.iter().fold(
+            ([f32::INFINITY; 9], [f32::NEG_INFINITY; 9]),
+            |(mut lo, mut hi), (blo, bhi): &([f32; 9], [f32; 9])| {
+                for c in 0..9 {
+                    lo[c] = lo[c].min(blo[c]);
+                    hi[c] = hi[c].max(bhi[c]);
+                }
+                (lo, hi)
+            },
+        );
         Self {
             style_index,
             means,
@@ -192,6 +204,7 @@ impl PreparedStyle {
             base_tree,
             mean_key_strips,
             basis_boxes,
+            style_box,
             model_keys,
             mean_distance_rows: (0..n).map(|_| OnceLock::new()).collect(),
         }
@@ -223,6 +236,15 @@ impl PreparedStyle {
             .sqrt()
     }
 
+    /// The key distance from `key` to [`PreparedStyle::style_box`]: a looser lower bound than
+    /// [`PreparedStyle::basis_lower_bound`] at the cost of one box test.
+    pub fn style_lower_bound(&self, key: &[f32; 9]) -> f32 {
+        if self.basis_boxes.is_empty() {
+            return f32::INFINITY;
+        }
+        box_distance2(&self.style_box, key).sqrt()
+    }
+
     /// Exact nearest outer strip of any model by d_SM among those closer than `cap` (filter and refine:
     /// basis boxes, then model keys with ΔL, then exact distances); `None` if there is none.
     pub fn nearest_strip_within(
@@ -236,16 +258,18 @@ impl PreparedStyle {
         let mut best: Option<Match> = None;
         let mut bound = cap;
         // Start with the basis whose box is nearest, so that the bound is tight early.
-        let first = (0..self.basis_boxes.len()).min_by(|&a, &b| {
-            box_distance2(&self.basis_boxes[a], &key)
-                .total_cmp(&box_distance2(&self.basis_boxes[b], &key))
-                .then(a.cmp(&b))
-        });
+        let box_d2: Vec<f32> = self
+            .basis_boxes
+            .iter()
+            .map(|b| box_distance2(b, &key))
+            .collect();
+        let first =
+            (0..box_d2.len()).min_by(|&a, &b| box_d2[a].total_cmp(&box_d2[b]).then(a.cmp(&b)));
         let order = first
             .into_iter()
-            .chain((0..self.basis_boxes.len()).filter(move |b| Some(*b) != first));
+            .chain((0..box_d2.len()).filter(move |b| Some(*b) != first));
         for b in order {
-            if box_distance2(&self.basis_boxes[b], &key).sqrt() >= bound {
+            if box_d2[b].sqrt() >= bound {
                 continue;
             }
             let i = self.mean_key_strips[b] as usize;

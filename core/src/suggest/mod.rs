@@ -402,11 +402,7 @@ impl<'a> Engine<'a> {
             }
             let info = &style.strips[j];
             let mut axis = deformed[j];
-            for p in axis.iter_mut().skip(1) {
-                let (q, still_inside) = self.head.resolve_collision(*p, info.clearance);
-                *p = q;
-                inside_head += usize::from(still_inside);
-            }
+            inside_head += self.head.resolve_axis_collision(&mut axis, info.clearance);
             if let Some(k) = key_of[j] {
                 resolved_keys[k] = Some(axis);
                 if !keep[j] {
