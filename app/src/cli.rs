@@ -32,6 +32,8 @@ pub enum Command {
     },
     /// Export one model of a style as .glb or .obj.
     Export(ExportArgs),
+    /// Import hair cards (.obj) or strands (.tfx, .hair, .data) as strips.
+    Import(crate::import::ImportArgs),
     /// Render a style, or the suggestion for guides, to PNG (works without a GPU through lavapipe).
     Render(crate::render_cmd::RenderArgs),
     /// Suggest a complete hairstyle for guide strokes.
@@ -161,6 +163,7 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             } => db_info(seed, json, threads),
         },
         Command::Export(args) => export(&args),
+        Command::Import(args) => crate::import::run(&args),
         Command::Render(args) => crate::render_cmd::run(&args),
         Command::Demo { out, seed } => demo(&out, seed),
         Command::Suggest {
@@ -394,6 +397,7 @@ fn demo_suggestion_and_pictures(world: &World, out: &std::path::Path) -> Result<
             "suggestion.png",
             View::Left,
             Scene {
+                extra: None,
                 head: Some(world.head.mesh()),
                 hint: &suggestion.strips,
                 hint_opacity: 0.45,
@@ -406,6 +410,7 @@ fn demo_suggestion_and_pictures(world: &World, out: &std::path::Path) -> Result<
             "accepted.png",
             View::ThreeQuarter,
             Scene {
+                extra: None,
                 head: Some(world.head.mesh()),
                 hair: &suggestion.strips,
                 hair_tint: [1.0; 3],

@@ -44,6 +44,15 @@ pub struct RenderArgs {
     /// Database seed.
     #[arg(long, default_value_t = hairbrush_core::db::DEFAULT_SEED)]
     pub seed: u64,
+    /// Render strips from a strips file (`import --out FILE.json`) instead of a style.
+    #[arg(long)]
+    pub strips: Option<PathBuf>,
+    /// Render a hair mesh (.obj, e.g. the original cards of an import), drawn solid.
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// Head mesh (.obj) instead of the default hm08 head.
+    #[arg(long)]
+    pub head: Option<PathBuf>,
 }
 
 fn bounds(strips: &[&[Strip]], head: &Head) -> (Vec3, Vec3) {
@@ -75,8 +84,19 @@ pub fn run(args: &RenderArgs) -> Result<()> {
     let view = View::parse(&args.view)?;
     let curl = Curl::from_index(args.curl)
         .with_context(|| format!("curl level {} does not exist (0..=4)", args.curl))?;
-    let head = Head::hm08().context("loading the default hm08 head")?;
+    let head = crate::import::load_head(args.head.as_deref())?;
+    let extra = match &args.mesh {
+        Some(path) => Some(read_mesh(path)?),
+        None => None,
+    };
     let (hair, hint, guides): (Vec<Strip>, Vec<Strip>, Vec<Strip>) = match &args.guides {
+        _ if args.strips.is_some() || (extra.is_some() && args.style.is_none()) => {
+            let strips = match &args.strips {
+                Some(path) => crate::import::StripsFile::read(path)?,
+                None => Vec::new(),
+            };
+            (strips, Vec::new(), Vec::new())
+        }
         Some(path) => {
             let file = crate::suggest::read_guides(path)?;
             let db = crate::context::World::load(args.seed)?.db;
@@ -104,9 +124,14 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         }
     };
     let renderer = Renderer::new()?;
-    let (lo, hi) = bounds(&[&hair, &hint, &guides], &head);
+    let (mut lo, mut hi) = bounds(&[&hair, &hint, &guides], &head);
+    if let Some((a, b)) = extra.as_ref().and_then(|m| m.bounds()) {
+        lo = lo.min(a);
+        hi = hi.max(b);
+    }
     let scene = Scene {
         head: Some(head.mesh()),
+        extra: extra.as_ref(),
         hair: &hair,
         hint: &hint,
         hint_opacity: args.hint_opacity.unwrap_or(0.45),
@@ -158,6 +183,21 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// An OBJ mesh (all faces, fan-triangulated) with flat-shaded normals.
+fn read_mesh(path: &Path) -> Result<hairbrush_core::mesh::Mesh> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let obj = hairbrush_core::obj::ObjMesh::parse(&bytes)
+        .with_context(|| format!("{}: not a valid OBJ", path.display()))?;
+    let mut mesh = hairbrush_core::mesh::Mesh {
+        positions: obj.positions.clone(),
+        normals: Vec::new(),
+        uvs: Vec::new(),
+        indices: obj.triangles(None).into_iter().flatten().collect(),
+    };
+    mesh.recompute_normals();
+    Ok(mesh)
 }
 
 fn write_png(path: &Path, pixels: &[u8], size: u32) -> Result<()> {

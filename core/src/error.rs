@@ -76,6 +76,9 @@ pub enum CoreError {
         /// The key that was not found.
         value: String,
     },
+    /// Hair geometry could not be imported (no usable cards or strands, inconsistent topology).
+    #[error("import failed: {0}")]
+    Import(String),
     /// Export failed (image encoding, size limits).
     #[error("export failed: {0}")]
     Export(String),

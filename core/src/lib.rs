@@ -29,6 +29,7 @@ pub mod error;
 pub mod export;
 pub mod geom;
 pub mod head;
+pub mod import;
 pub mod levelset;
 pub mod mesh;
 pub mod obj;

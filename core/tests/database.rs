@@ -11,6 +11,18 @@ use common::world;
 #[test]
 fn catalogue_spans_the_papers_structure() {
     let (_, db) = world();
+    for name in ["short01", "short02", "short04", "bob01", "bob02", "afro01"] {
+        let s = db
+            .style(&format!("scalp-import-{name}"))
+            .expect("shipped import");
+        assert_eq!(s.source, format!("import:{name}"));
+    }
+    assert!(
+        db.styles
+            .iter()
+            .filter(|s| !s.source.starts_with("import:"))
+            .all(|s| s.source == "generated")
+    );
     let count = |k| db.styles.iter().filter(|s| s.kind == k).count();
     assert!(count(StyleKind::Scalp) >= 30, "{}", count(StyleKind::Scalp));
     assert!(count(StyleKind::Beard) >= 5);
@@ -41,6 +53,14 @@ fn catalogue_spans_the_papers_structure() {
     }
     for s in &db.styles {
         match s.kind {
+            StyleKind::Scalp if s.source.starts_with("import:") => {
+                // Artist-made cards: as many strips as the artist made cards, one layer or two.
+                assert!(s.n_variations() >= 10, "{}", s.id);
+                assert_eq!(s.curliness_levels, 5, "{}", s.id);
+                assert!(s.n_strips() >= 40, "{}: {} strips", s.id, s.n_strips());
+                assert!(s.n_outer() * 2 > s.n_strips(), "{}", s.id);
+                assert!(s.tags.iter().any(|t| t == "imported"), "{}", s.id);
+            }
             StyleKind::Scalp => {
                 assert!(s.n_variations() >= 10, "{}", s.id);
                 assert_eq!(s.curliness_levels, 5, "{}", s.id);
@@ -59,9 +79,20 @@ fn catalogue_spans_the_papers_structure() {
                 assert!(s.n_strips() >= 20, "{}: {} strips", s.id, s.n_strips());
             }
         }
+        let min_width = if s.source.starts_with("import:") {
+            0.002
+        } else {
+            0.02
+        };
+        // Imported cards can be narrow (a few millimetres) or wide (the afro's tufts).
+        let max_width = if s.source.starts_with("import:") {
+            1.0
+        } else {
+            0.5
+        };
         for info in &s.strips {
             assert!(
-                (0.02..=0.5).contains(&info.style.width_root),
+                (min_width..=max_width).contains(&info.style.width_root),
                 "{}: width {}",
                 s.id,
                 info.style.width_root
@@ -112,12 +143,20 @@ fn variations_share_topology_and_roots() {
 #[test]
 fn roots_lie_on_the_scalp_or_face() {
     let (head, db) = world();
-    // Roots sit `clearance` above the surface; the tolerance covers that lift.
-    let tolerance = 0.02 * head.frame().radius;
+    // Roots sit `clearance` above the surface; the tolerance covers that lift (imported strips that
+    // started higher were extended down to the head).
     for s in &db.styles {
+        let tolerance = if s.source.starts_with("import:") {
+            0.06
+        } else {
+            0.02
+        } * head.frame().radius;
         for info in &s.strips {
+            // Artists' cards may also grow on the neck or past the hairline: imported roots are
+            // checked against the whole head surface.
+            let imported = s.source.starts_with("import:");
             let surface = match s.kind {
-                StyleKind::Scalp => head.project_to_scalp(info.root),
+                StyleKind::Scalp if !imported => head.project_to_scalp(info.root),
                 _ => head.project_to_surface(info.root),
             }
             .expect("finite root");
@@ -129,9 +168,15 @@ fn roots_lie_on_the_scalp_or_face() {
                 info.root,
                 s.kind
             );
-            if s.kind == StyleKind::Scalp {
+            if s.kind == StyleKind::Scalp && !imported {
                 assert!(head.is_scalp_triangle(surface.triangle));
             }
+            assert!(
+                !head.is_inside(info.root),
+                "{}: root {} inside the head",
+                s.id,
+                info.root
+            );
         }
     }
 }
@@ -205,14 +250,31 @@ fn outer_layer_covers_the_scalp() {
             .filter(|&i| s.strips[i].layer == Layer::Outer)
             .flat_map(|i| s.models[0][i].iter().copied())
             .collect();
-        let reach = 0.16 * head.frame().radius;
+        // A probe is covered when hair passes over it: within `reach` of the line along its normal,
+        // from the surface out to `height` (voluminous styles float well above the scalp).
+        let r = head.frame().radius;
+        let (reach, height) = (0.16 * r, 0.8 * r);
         let covered = probes
             .iter()
-            .filter(|p| samples.iter().any(|q| q.distance(p.position) < reach))
+            .filter(|p| {
+                samples.iter().any(|q| {
+                    let v = *q - p.position;
+                    let up = v.dot(p.normal);
+                    (-0.05 * r..=height).contains(&up)
+                        && (v - p.normal * up).length_squared() < reach * reach
+                })
+            })
             .count();
         let fraction = covered as f32 / probes.len() as f32;
+        // The shipped imports cover what their artists covered, inside their own hairlines (short02
+        // stops above the nape and the sideburns that the generated scalp includes).
+        let needed = if s.source.starts_with("import:") {
+            0.8
+        } else {
+            0.97
+        };
         assert!(
-            fraction >= 0.97,
+            fraction >= needed,
             "{}: only {:.1} % of the scalp is covered",
             s.id,
             fraction * 100.0

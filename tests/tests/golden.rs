@@ -98,6 +98,7 @@ fn render_strips(
     let hi = frame.center + Vec3::new(1.3, 1.2, 1.4) * frame.radius;
     let camera = Camera::framing(lo, hi, view.direction(), &frame);
     let scene = Scene {
+        extra: None,
         head: Some(head.mesh()),
         hair: strips,
         hair_tint: [1.0; 3],

@@ -34,6 +34,8 @@ pub const BACKGROUND: wgpu::Color = wgpu::Color {
 pub struct Scene<'a> {
     /// The head mesh (opaque).
     pub head: Option<&'a Mesh>,
+    /// Any other mesh, drawn solid in a hair colour (e.g. original hair cards next to their import).
+    pub extra: Option<&'a Mesh>,
     /// Accepted hair (opaque cards).
     pub hair: &'a [Strip],
     /// Suggested hair, drawn as a transparent hint.
@@ -401,6 +403,12 @@ impl Renderer {
             let (v, i) = head_vertices(head);
             if let Some(b) = self.buffers("head", &v, &i) {
                 draws.push((&self.opaque, self.layer([0.78, 0.58, 0.47, 1.0], 0.0), b));
+            }
+        }
+        if let Some(extra) = scene.extra {
+            let (v, i) = head_vertices(extra);
+            if let Some(b) = self.buffers("extra", &v, &i) {
+                draws.push((&self.opaque, self.layer([0.42, 0.27, 0.16, 1.0], 0.0), b));
             }
         }
         let (v, i) = strip_vertices(scene.hair, 5);

@@ -8,6 +8,7 @@ pub mod cluster;
 pub mod curl;
 pub mod facial;
 pub mod grow;
+pub mod imported;
 pub mod scalp;
 
 use crate::error::{CoreError, Result};
@@ -20,7 +21,7 @@ use sha2::{Digest, Sha256};
 
 /// Version of the generator: bump it whenever generated geometry changes on purpose, so that stored
 /// sessions can name the database they were made with.
-pub const GENERATOR_VERSION: u32 = 1;
+pub const GENERATOR_VERSION: u32 = 2;
 
 /// The default seed of the shipped database.
 pub const DEFAULT_SEED: u64 = 2019;
@@ -245,6 +246,11 @@ impl Database {
             .map(|s| format!("scalp-{}", s.id))
             .collect();
         ids.extend(
+            imported::MAKEHUMAN_HAIR
+                .iter()
+                .map(|(name, _, _)| imported::style_id(name)),
+        );
+        ids.extend(
             facial::beard_specs()
                 .iter()
                 .map(|s| format!("beard-{}", s.id)),
@@ -273,14 +279,18 @@ impl Database {
         let scalp_specs = scalp::specs();
         let beard_specs = facial::beard_specs();
         let eyebrow_specs = facial::eyebrow_specs();
+        let n_imported = imported::MAKEHUMAN_HAIR.len();
         let (n_scalp, n_beard) = (scalp_specs.len(), beard_specs.len());
         let mut style = if k < n_scalp {
             scalp::generate(head, &scalp_specs[k], seed.wrapping_add(1000 + k as u64))?
-        } else if k < n_scalp + n_beard {
-            let b = k - n_scalp;
+        } else if k < n_scalp + n_imported {
+            let i = k - n_scalp;
+            return imported::generate(head, i, seed.wrapping_add(4000 + i as u64));
+        } else if k < n_scalp + n_imported + n_beard {
+            let b = k - n_scalp - n_imported;
             facial::generate_beard(head, &beard_specs[b], seed.wrapping_add(2000 + b as u64))?
         } else {
-            let e = k - n_scalp - n_beard;
+            let e = k - n_scalp - n_imported - n_beard;
             let spec = eyebrow_specs.get(e).ok_or_else(|| CoreError::Unknown {
                 what: "style index",
                 value: k.to_string(),
