@@ -34,9 +34,14 @@ fn db_list_json_has_the_documented_fields_and_counts() {
     let styles: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).expect("a JSON array");
     let mut counts = std::collections::BTreeMap::new();
     for s in &styles {
-        for field in ["id", "name", "kind"] {
+        for field in ["id", "name", "kind", "source"] {
             assert!(s[field].is_string(), "{field} in {s}");
         }
+        let source = s["source"].as_str().unwrap_or_default();
+        assert!(
+            source == "generated" || source.starts_with("import:"),
+            "{s}"
+        );
         for field in ["n_variations", "n_strips", "n_outer", "curliness_levels"] {
             assert!(s[field].is_u64(), "{field} in {s}");
         }
@@ -51,6 +56,23 @@ fn db_list_json_has_the_documented_fields_and_counts() {
     assert!(
         counts["scalp"] >= 30 && counts["beard"] >= 5 && counts["eyebrow"] >= 5,
         "{counts:?}"
+    );
+    // The six MakeHuman styles ship in the default database.
+    let imported: Vec<&str> = styles
+        .iter()
+        .filter_map(|s| s["source"].as_str())
+        .filter(|s| s.starts_with("import:"))
+        .collect();
+    assert_eq!(
+        imported,
+        [
+            "import:short01",
+            "import:short02",
+            "import:short04",
+            "import:bob01",
+            "import:bob02",
+            "import:afro01"
+        ]
     );
 }
 
