@@ -66,7 +66,7 @@ fn makehuman_cards_import_through_the_cli() {
     assert!(report["chamfer"].as_f64() <= Some(0.03), "{report}");
     assert!(report["coverage"].as_f64() >= Some(0.95), "{report}");
     assert_eq!(
-        validate_gltf(&[glb.clone()]),
+        validate_gltf(std::slice::from_ref(&glb)),
         0,
         "warnings in {}",
         glb.display()
@@ -191,8 +191,9 @@ fn data_bytes(strands: &[Vec<Vec3>]) -> Vec<u8> {
 }
 
 type Reader = fn(&[u8], &str) -> anyhow::Result<Vec<Vec<Vec3>>>;
+type Writer = fn(&[Vec<Vec3>]) -> Vec<u8>;
 
-fn readers() -> [(&'static str, fn(&[Vec<Vec3>]) -> Vec<u8>, Reader); 3] {
+fn readers() -> [(&'static str, Writer, Reader); 3] {
     [
         ("tfx", tfx_bytes, |b, n| read_tfx(b, n)),
         ("hair", hair_bytes, |b, n| read_hair(b, n)),
