@@ -1,11 +1,13 @@
 //! Criterion benchmarks of the pipeline: database generation, nearest-strip matching (R*-tree
 //! against brute force, side by side), and the whole suggestion as the style grows from 250 to 2,000
 //! strips (classification, matching, fitting, propagation, deformation, merging, collision, meshes),
-//! plus the fitting stage alone. Run with `cargo bench -p hairbrush-core --bench pipeline`.
+//! plus the fitting stage alone, and importing the six MakeHuman card meshes. Run with `cargo bench -p hairbrush-core --bench pipeline`.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, imported, scalp};
 use hairbrush_core::head::Head;
+use hairbrush_core::import::cards::{CardOptions, cards_to_strips};
+use hairbrush_core::obj::ObjMesh;
 use hairbrush_core::strip::{Strip, axis_length};
 use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
 use std::hint::black_box;
@@ -117,6 +119,24 @@ fn benches(c: &mut Criterion) {
     group.bench_function("classify_baseline", |b| {
         b.iter(|| black_box(engine.classify(&guides_of(style, 6), &NearestStripBaseline)))
     });
+    group.finish();
+
+    // Importing hair cards, as the meshes grow (quads): the card walk and strips, then the style
+    // with its variations.
+    let mut group = c.benchmark_group("import");
+    group.sample_size(10);
+    for (index, (name, bytes, _)) in imported::MAKEHUMAN_HAIR.iter().enumerate() {
+        let mesh = ObjMesh::parse(bytes).expect("obj");
+        group.throughput(Throughput::Elements(mesh.faces.len() as u64));
+        group.bench_with_input(BenchmarkId::new("cards", name), &index, |b, _| {
+            b.iter(|| {
+                black_box(cards_to_strips(&mesh, &head, &CardOptions::default()).expect("cards"))
+            })
+        });
+        group.bench_with_input(BenchmarkId::new("style", name), &index, |b, &i| {
+            b.iter(|| black_box(imported::generate(&head, i, DEFAULT_SEED).expect("style")))
+        });
+    }
     group.finish();
 }
 
