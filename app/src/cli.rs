@@ -323,6 +323,7 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
         ("scalp-long-bun", 0, 0),
         ("scalp-medium-curls", 3, 0),
         ("scalp-medium-bangs", 0, 1),
+        ("scalp-import-bob01", 0, 0),
         ("beard-full", 0, 0),
         ("eyebrow-arched", 0, 0),
     ];
