@@ -34,8 +34,22 @@ fn makehuman_cards_round_trip_within_the_targets() {
             .collect();
         let mesh = mesh_strips(&cards.imported.strips, 3).expect("mesh");
         let rt = round_trip(&original, &mesh_primitives(&mesh), r, 0.02 * r, 40_000);
+        let curved = cards
+            .imported
+            .strips
+            .iter()
+            .filter(|s| s.curvature > 0.0)
+            .count();
+        let mean_curvature = cards
+            .imported
+            .strips
+            .iter()
+            .map(|s| s.curvature)
+            .sum::<f32>()
+            / cards.imported.strips.len() as f32;
         println!(
-            "{name}: {} strips ({} outer) from {} pieces, chamfer {:.4}, coverage {:.3}",
+            "{name}: {} strips ({} outer) from {} pieces, chamfer {:.4}, coverage {:.3}, \
+             {curved} curved across (mean curvature {mean_curvature:.3})",
             cards.imported.strips.len(),
             cards.imported.n_outer(),
             cards.n_pieces,
@@ -277,4 +291,77 @@ fn similarity_maps_one_cranium_onto_another() {
     assert!(t.apply(from.center).distance(to.center) < 1e-5);
     let top = t.apply(from.center + Vec3::Y * from.radius);
     assert!((top.distance(to.center) - to.radius).abs() < 1e-5);
+}
+
+#[test]
+fn a_card_bent_away_from_the_head_gets_its_cross_curvature() {
+    // Three columns across x above the crown, running from the front to the back, bent into a U that
+    // opens upwards (away from the head): y = 8.8 + a·x². The middle column's U section c·hw·u² with
+    // half-width hw = 0.05 is that parabola when c = a·hw.
+    let a = 4.0f32;
+    let xs = [-0.15f32, -0.05, 0.05, 0.15];
+    let rows = 6;
+    let mut text = String::new();
+    for j in 0..=rows {
+        let z = 0.6 - 1.2 * j as f32 / rows as f32;
+        for x in xs {
+            text += &format!("v {x} {} {z}\n", 8.8 + a * x * x - 0.05 * j as f32);
+            text += &format!("vt {} {}\n", (x + 0.15) / 0.3, 1.0 - j as f32 / rows as f32);
+        }
+    }
+    for j in 0..rows {
+        for i in 0..3 {
+            let c = [
+                j * 4 + i + 1,
+                j * 4 + i + 2,
+                (j + 1) * 4 + i + 2,
+                (j + 1) * 4 + i + 1,
+            ];
+            text += &format!(
+                "f {0}/{0} {1}/{1} {2}/{2} {3}/{3}\n",
+                c[0], c[1], c[2], c[3]
+            );
+        }
+    }
+    let mesh = ObjMesh::parse(text.as_bytes()).expect("obj");
+    let cards = cards_to_strips(&mesh, head(), &CardOptions::default()).expect("import");
+    assert_eq!(cards.imported.strips.len(), 3);
+    let middle = cards
+        .imported
+        .strips
+        .iter()
+        .find(|s| s.points[0].x.abs() < 1e-3)
+        .expect("middle strip");
+    let expected = a * 0.05;
+    assert!(
+        (middle.curvature - expected).abs() < 0.05,
+        "curvature {} (expected about {expected})",
+        middle.curvature
+    );
+    // The same card bent the other way (toward the head) stays flat.
+    let flipped = text
+        .lines()
+        .map(|l| {
+            let t: Vec<&str> = l.split(' ').collect();
+            if t[0] == "v" {
+                let (x, y, z): (f32, f32, f32) = (
+                    t[1].parse().expect("x"),
+                    t[2].parse().expect("y"),
+                    t[3].parse().expect("z"),
+                );
+                format!("v {x} {} {z}\n", y - 2.0 * a * x * x)
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect::<String>();
+    let flat = cards_to_strips(
+        &ObjMesh::parse(flipped.as_bytes()).expect("obj"),
+        head(),
+        &CardOptions::default(),
+    )
+    .expect("import");
+    for s in &flat.imported.strips {
+        assert_eq!(s.curvature, 0.0);
+    }
 }

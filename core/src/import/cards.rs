@@ -9,8 +9,9 @@
 //! shell is split into its columns. The root is the end nearer the head (the upper end when both
 //! are about as near), and the layer comes from depth ([`super::classify_layers`]).
 //!
-//! Cross curvature is 0: a column of quads is flat across, and a card's bend across its columns is
-//! kept by its neighbouring strips, not folded into one.
+//! Cross curvature comes from how the card bends across a column: the tilt of the neighbouring
+//! faces' normals (across the rails) back toward the column, read as the parabola of the strip's U
+//! section continued to them. Cards bending toward the head (shells wrapping around it) stay flat.
 
 use super::{Imported, classify_layers, outward, resample_with, strip_with_normals};
 use crate::error::{CoreError, Result};
@@ -97,6 +98,20 @@ fn evidence(topology: &Topology, positions: &[Vec3], f: usize, parity: usize) ->
             if k % 2 == parity { -change } else { change }
         })
         .sum()
+}
+
+fn face_normal(topology: &Topology, positions: &[Vec3], f: usize) -> Vec3 {
+    let q = topology.quads[f];
+    let p: [Vec3; 4] = std::array::from_fn(|k| positions[q[k] as usize]);
+    (p[2] - p[0]).cross(p[3] - p[1]).normalize_or_zero()
+}
+
+fn face_centre(topology: &Topology, positions: &[Vec3], f: usize) -> Vec3 {
+    topology.quads[f]
+        .iter()
+        .map(|&v| positions[v as usize])
+        .fold(Vec3::ZERO, |a, b| a + b)
+        * 0.25
 }
 
 /// Recovers strips from the quads of `mesh` (other faces are skipped and counted).
@@ -241,6 +256,7 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
         let mut row = (q0[e0], q0[(e0 + 1) % 4]);
         let mut rows = vec![row];
         let mut face_normals = Vec::with_capacity(chain.len());
+        let (mut bend_sum, mut bend_count) = (0.0f32, 0usize);
         for &(g, e) in &chain {
             let q = topology.quads[g];
             let exit_row = if q[e] == row.0 {
@@ -250,8 +266,27 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
             };
             rows.push(exit_row);
             row = exit_row;
-            let p: [Vec3; 4] = std::array::from_fn(|k| positions[q[k] as usize]);
-            face_normals.push((p[2] - p[0]).cross(p[3] - p[1]).normalize_or_zero());
+            let normal = face_normal(&topology, positions, g);
+            face_normals.push(normal);
+            // Cross curvature from the bend to the faces beside this one (across its rails): a
+            // parabola `c·hw·u²` continued to the neighbour's centre, one card width away, has slope
+            // 4c there, so the neighbour's normal tilts back toward this face by atan(4c).
+            for k in [(e + 1) % 4, (e + 3) % 4] {
+                if let Some((h, _)) = topology.neighbour(g, k) {
+                    let mut other = face_normal(&topology, positions, h);
+                    if other.dot(normal) < 0.0 {
+                        other = -other;
+                    }
+                    // The direction to the neighbour within this face's plane.
+                    let offset =
+                        face_centre(&topology, positions, h) - face_centre(&topology, positions, g);
+                    let across = (offset - normal * offset.dot(normal)).normalize_or_zero();
+                    let tilt = (-other.dot(across)).clamp(-0.99, 0.99);
+                    let angle = libm::asinf(tilt);
+                    bend_sum += libm::tanf(angle) * 0.25;
+                    bend_count += 1;
+                }
+            }
         }
         let mut points: Vec<Vec3> = rows
             .iter()
@@ -279,6 +314,14 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
                 *nrm = -*nrm;
             }
         }
+        // Measured along the faces' own normals; the strip's normal points away from the head. A bend
+        // toward the head (a card wrapping around it) is not a U shape: it stays flat.
+        let bend = if bend_count > 0 {
+            bend_sum / bend_count as f32
+        } else {
+            0.0
+        };
+        let curvature = (if facing < 0.0 { -bend } else { bend }).clamp(0.0, 1.0);
         // The root: the end nearer the head, or the upper one when they are about as near.
         let level_set = head.level_set();
         let (first, last) = (points[0], points[points.len() - 1]);
@@ -305,7 +348,7 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
             skipped += chain.len();
             continue;
         };
-        strips.push(strip_with_normals(p, w, &nrm, 0.0));
+        strips.push(strip_with_normals(p, w, &nrm, curvature));
     }
     if strips.is_empty() {
         return Err(CoreError::Import(
