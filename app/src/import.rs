@@ -168,9 +168,10 @@ pub fn read_tfx(reader: impl Read, name: &str) -> Result<Vec<Vec<Vec3>>> {
         return Err(s.error("the file has no positions (offset 0)"));
     }
     s.skip_to(u64::from(positions_at), "the positions")?;
-    let mut strands = Vec::with_capacity(n_strands as usize);
+    // Capacities are capped: a header may promise more than the file holds.
+    let mut strands = Vec::with_capacity((n_strands as usize).min(1 << 16));
     for k in 0..n_strands {
-        let mut strand = Vec::with_capacity(per_strand as usize);
+        let mut strand = Vec::with_capacity((per_strand as usize).min(1 << 12));
         for v in 0..per_strand {
             strand.push(s.point(&format!("strand {k} vertex {v}"))?);
             s.f32("a movability")?;
@@ -202,6 +203,11 @@ pub fn read_hair(reader: impl Read, name: &str) -> Result<Vec<Vec<Vec3>>> {
     if bits & 2 == 0 {
         return Err(s.error("the file has no point array (bit 1 of the array bits is clear)"));
     }
+    if n_hairs > n_points {
+        return Err(s.error(format!(
+            "{n_hairs} hairs cannot share {n_points} points (each hair has at least one)"
+        )));
+    }
     let segments: Vec<u32> = if bits & 1 != 0 {
         (0..n_hairs)
             .map(|h| {
@@ -218,7 +224,7 @@ pub fn read_hair(reader: impl Read, name: &str) -> Result<Vec<Vec<Vec3>>> {
             "the hairs' segments need {total} points but the header says {n_points}"
         )));
     }
-    let mut strands = Vec::with_capacity(n_hairs as usize);
+    let mut strands = Vec::with_capacity((n_hairs as usize).min(1 << 16));
     for (h, n) in segments.iter().enumerate() {
         let strand = (0..=*n)
             .map(|v| s.point(&format!("hair {h} point {v}")))

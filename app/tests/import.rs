@@ -252,6 +252,13 @@ fn malformed_strand_files_name_the_file_and_the_offset() {
     assert!(
         format!("{:#}", read_tfx(&tfx[..], "a.tfx").expect_err("no strands")).contains("strands")
     );
+    // A header promising far more than the file holds is refused without allocating for it.
+    let mut tfx = tfx_bytes(&strands);
+    tfx[4..8].copy_from_slice(&50_000_000u32.to_le_bytes());
+    assert!(format!("{:#}", read_tfx(&tfx[..], "a.tfx").expect_err("short")).contains("offset"));
+    let mut hair = hair_bytes(&strands);
+    hair[4..8].copy_from_slice(&4_000_000_000u32.to_le_bytes());
+    assert!(format!("{:#}", read_hair(&hair[..], "a.hair").expect_err("hairs")).contains("hairs"));
     let mut hair = hair_bytes(&strands);
     hair[0] = b'X';
     assert!(format!("{:#}", read_hair(&hair[..], "a.hair").expect_err("magic")).contains("HAIR"));
