@@ -3,21 +3,9 @@
 //! clear errors for bad arguments.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn hairbrush(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
-        .args(args)
-        .output()
-        .expect("the hairbrush binary runs")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("hairbrush-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
+mod common;
+use common::{hairbrush, temp_dir};
 
 #[path = "../../tests/src/gltf.rs"]
 mod gltf;

@@ -5,22 +5,10 @@
 
 use hairbrush_app::import::{read_data, read_hair, read_tfx};
 use hairbrush_core::glam::Vec3;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
-fn hairbrush(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
-        .args(args)
-        .output()
-        .expect("the hairbrush binary runs")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("hairbrush-import-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
+mod common;
+use common::{hairbrush, temp_dir};
 
 fn repo(path: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))

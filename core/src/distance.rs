@@ -24,6 +24,12 @@ pub fn distance_points_points(a: &Axis, b: &Axis) -> f32 {
     sum.sqrt()
 }
 
+/// Mean distance between corresponding samples (the fit measure of suggestions, and the wisp
+/// distance of strand import).
+pub fn mean_sample_distance(a: &Axis, b: &Axis) -> f32 {
+    (0..N_SAMPLES).map(|k| a[k].distance(b[k])).sum::<f32>() / N_SAMPLES as f32
+}
+
 /// Equation 1: `d_SM(a, b) = ΔL · d(a, b)`.
 pub fn distance_strip_strip(a: &Axis, b: &Axis) -> f32 {
     distance_strip_strip_with_lengths(a, axis_length(a), b, axis_length(b))

@@ -5,7 +5,7 @@
 use hairbrush_core::db::imported::{MAKEHUMAN_HAIR, import_cards};
 use hairbrush_core::db::{Layer, StyleKind};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::head::{Head, HeadFrame};
+use hairbrush_core::head::HeadFrame;
 use hairbrush_core::import::cards::{CardOptions, cards_to_strips};
 use hairbrush_core::import::metrics::{Primitive, mesh_primitives, round_trip};
 use hairbrush_core::import::strands::{Similarity, StrandOptions, strands_to_strips};
@@ -14,12 +14,9 @@ use hairbrush_core::mesh::mesh_strips;
 use hairbrush_core::obj::ObjMesh;
 use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::strip::N_SAMPLES;
-use std::sync::OnceLock;
 
-fn head() -> &'static Head {
-    static HEAD: OnceLock<Head> = OnceLock::new();
-    HEAD.get_or_init(|| Head::hm08().expect("head"))
-}
+mod common;
+use common::head;
 
 #[test]
 fn makehuman_cards_round_trip_within_the_targets() {

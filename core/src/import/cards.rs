@@ -100,20 +100,6 @@ fn evidence(topology: &Topology, positions: &[Vec3], f: usize, parity: usize) ->
         .sum()
 }
 
-fn face_normal(topology: &Topology, positions: &[Vec3], f: usize) -> Vec3 {
-    let q = topology.quads[f];
-    let p: [Vec3; 4] = std::array::from_fn(|k| positions[q[k] as usize]);
-    (p[2] - p[0]).cross(p[3] - p[1]).normalize_or_zero()
-}
-
-fn face_centre(topology: &Topology, positions: &[Vec3], f: usize) -> Vec3 {
-    topology.quads[f]
-        .iter()
-        .map(|&v| positions[v as usize])
-        .fold(Vec3::ZERO, |a, b| a + b)
-        * 0.25
-}
-
 /// Recovers strips from the quads of `mesh` (other faces are skipped and counted).
 pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Result<CardImport> {
     let positions = &mesh.positions;
@@ -163,6 +149,18 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
     edges.sort_unstable();
     let topology = Topology { quads, uvs, edges };
     let n = topology.quads.len();
+    // Each face's normal (from its diagonals) and centre, computed once.
+    let (face_normal, face_centre): (Vec<Vec3>, Vec<Vec3>) = topology
+        .quads
+        .iter()
+        .map(|q| {
+            let p: [Vec3; 4] = std::array::from_fn(|k| positions[q[k] as usize]);
+            (
+                (p[2] - p[0]).cross(p[3] - p[1]).normalize_or_zero(),
+                (p[0] + p[1] + p[2] + p[3]) * 0.25,
+            )
+        })
+        .unzip();
 
     // Consistent labelling per connected piece, then the texture's vote.
     let mut parity: Vec<Option<usize>> = vec![None; n];
@@ -266,20 +264,19 @@ pub fn cards_to_strips(mesh: &ObjMesh, head: &Head, options: &CardOptions) -> Re
             };
             rows.push(exit_row);
             row = exit_row;
-            let normal = face_normal(&topology, positions, g);
+            let normal = face_normal[g];
             face_normals.push(normal);
             // Cross curvature from the bend to the faces beside this one (across its rails): a
             // parabola `c·hw·u²` continued to the neighbour's centre, one card width away, has slope
             // 4c there, so the neighbour's normal tilts back toward this face by atan(4c).
             for k in [(e + 1) % 4, (e + 3) % 4] {
                 if let Some((h, _)) = topology.neighbour(g, k) {
-                    let mut other = face_normal(&topology, positions, h);
+                    let mut other = face_normal[h];
                     if other.dot(normal) < 0.0 {
                         other = -other;
                     }
                     // The direction to the neighbour within this face's plane.
-                    let offset =
-                        face_centre(&topology, positions, h) - face_centre(&topology, positions, g);
+                    let offset = face_centre[h] - face_centre[g];
                     let across = (offset - normal * offset.dot(normal)).normalize_or_zero();
                     let tilt = (-other.dot(across)).clamp(-0.99, 0.99);
                     let angle = libm::asinf(tilt);

@@ -10,10 +10,11 @@
 //! head with [`Similarity::between`] (their cranium spheres matched: a uniform scale about the
 //! centre, then a translation).
 
-use super::{Imported, classify_layers, outward, resample_with, strip_with_normals};
+use super::{Imported, classify_layers, outward, strip_with_normals};
+use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::{Head, HeadFrame};
-use crate::strip::{N_SAMPLES, Strip};
+use crate::strip::{N_SAMPLES, Strip, resample_axis};
 use glam::Vec3;
 
 /// Import settings.
@@ -65,10 +66,6 @@ impl Similarity {
     }
 }
 
-fn mean_distance(a: &[Vec3; N_SAMPLES], b: &[Vec3; N_SAMPLES]) -> f32 {
-    a.iter().zip(b).map(|(p, q)| p.distance(*q)).sum::<f32>() / N_SAMPLES as f32
-}
-
 /// Groups `strands` (polylines, root first or last) into wisps and returns one strip per wisp.
 /// Strands of fewer than two points or no length are skipped and counted; a non-finite coordinate
 /// is an error naming the strand and the point.
@@ -96,11 +93,9 @@ pub fn strands_to_strips(
         if level_set.signed_distance(last) < level_set.signed_distance(first) {
             points.reverse();
         }
-        let zeros = vec![0.0; points.len()];
-        let ups = vec![Vec3::Y; points.len()];
-        match resample_with(&points, &zeros, &ups) {
-            Some((axis, _, _)) => axes.push(axis),
-            None => skipped += 1,
+        match resample_axis(&points) {
+            Ok(axis) => axes.push(axis),
+            Err(_) => skipped += 1,
         }
     }
     if axes.is_empty() {
@@ -113,7 +108,10 @@ pub fn strands_to_strips(
     // Farthest-point k-centre.
     let n = axes.len();
     let mut nearest_centre = vec![0usize; n];
-    let mut distance: Vec<f32> = axes.iter().map(|a| mean_distance(a, &axes[0])).collect();
+    let mut distance: Vec<f32> = axes
+        .iter()
+        .map(|a| mean_sample_distance(a, &axes[0]))
+        .collect();
     let mut centres = vec![0usize];
     while centres.len() < options.max_wisps.max(1) {
         let (far, d) =
@@ -129,7 +127,7 @@ pub fn strands_to_strips(
         let c = centres.len();
         centres.push(far);
         for i in 0..n {
-            let di = mean_distance(&axes[i], &axes[far]);
+            let di = mean_sample_distance(&axes[i], &axes[far]);
             if di < distance[i] {
                 distance[i] = di;
                 nearest_centre[i] = c;
@@ -156,7 +154,7 @@ pub fn strands_to_strips(
         .map(|a| {
             let nearest = (0..wisp_axes.len())
                 .filter(|&b| b != a)
-                .map(|b| mean_distance(&wisp_axes[a], &wisp_axes[b]))
+                .map(|b| mean_sample_distance(&wisp_axes[a], &wisp_axes[b]))
                 .fold(f32::INFINITY, f32::min);
             if nearest.is_finite() {
                 nearest.clamp(radius, 4.0 * radius)

@@ -16,6 +16,7 @@ pub mod merge;
 
 use crate::brush::root_fixed_weight;
 use crate::db::Style;
+use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, mesh_strips};
@@ -123,10 +124,6 @@ pub struct Engine<'a> {
     pub index: DbIndex<'a>,
     /// Settings.
     pub config: SuggestConfig,
-}
-
-fn mean_distance(a: &Axis, b: &Axis) -> f32 {
-    (0..N_SAMPLES).map(|k| a[k].distance(b[k])).sum::<f32>() / N_SAMPLES as f32
 }
 
 impl<'a> Engine<'a> {
@@ -246,7 +243,8 @@ impl<'a> Engine<'a> {
             };
             if let Some(base) = prepared.nearest(style, &prepared.base_tree, &guide.points, length)
             {
-                default_fit += mean_distance(&guide.points, &style.models[0][base.strip as usize]);
+                default_fit +=
+                    mean_sample_distance(&guide.points, &style.models[0][base.strip as usize]);
             }
             if let Some(existing) = key_fits.iter_mut().find(|k| k.strip == m.strip) {
                 if m.distance < existing.match_distance {
@@ -414,7 +412,7 @@ impl<'a> Engine<'a> {
         }
         for (key, axis) in key_fits.iter().zip(&resolved_keys) {
             if let Some(axis) = axis {
-                guide_fit += mean_distance(&guides[key.guide].points, axis);
+                guide_fit += mean_sample_distance(&guides[key.guide].points, axis);
             }
         }
         guide_fit /= key_fits.len().max(1) as f32;

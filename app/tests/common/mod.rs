@@ -1,0 +1,22 @@
+//! Shared helpers of the app's integration tests: running the `hairbrush` binary and scratch
+//! directories. Each test binary uses a part of it.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// Runs the binary with `args`.
+pub fn hairbrush(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
+        .args(args)
+        .output()
+        .expect("the hairbrush binary runs")
+}
+
+/// An empty scratch directory for one test (per process, so parallel runs do not collide).
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hairbrush-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
