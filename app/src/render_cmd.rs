@@ -89,15 +89,11 @@ pub fn run(args: &RenderArgs) -> Result<()> {
         Some(path) => Some(read_mesh(path)?),
         None => None,
     };
-    let (hair, hint, guides): (Vec<Strip>, Vec<Strip>, Vec<Strip>) = match &args.guides {
-        _ if args.strips.is_some() || (extra.is_some() && args.style.is_none()) => {
-            let strips = match &args.strips {
-                Some(path) => crate::import::StripsFile::read(path)?,
-                None => Vec::new(),
-            };
+    let (hair, hint, guides): (Vec<Strip>, Vec<Strip>, Vec<Strip>) =
+        if let Some(path) = &args.strips {
+            let strips = crate::import::StripsFile::read(path)?;
             (strips, Vec::new(), Vec::new())
-        }
-        Some(path) => {
+        } else if let Some(path) = &args.guides {
             let file = crate::suggest::read_guides(path)?;
             let db = crate::context::World::load(args.seed)?.db;
             let strips = file.strips(&head)?;
@@ -105,12 +101,7 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             let s = engine.suggest(&strips, &[], &NearestStripBaseline, args.style.as_deref())?;
             eprintln!("suggested {} ({} strips)", s.style_id, s.strips.len());
             (Vec::new(), s.strips, strips)
-        }
-        None => {
-            let id = args
-                .style
-                .as_deref()
-                .context("--style is required without --guides")?;
+        } else if let Some(id) = args.style.as_deref() {
             if !Database::style_ids().iter().any(|s| s == id) {
                 bail!("unknown style {id:?}; `hairbrush db list` shows the ids");
             }
@@ -121,8 +112,11 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             } else {
                 (strips, Vec::new(), Vec::new())
             }
-        }
-    };
+        } else if extra.is_some() {
+            (Vec::new(), Vec::new(), Vec::new())
+        } else {
+            bail!("render needs --style, --guides, --strips or --mesh");
+        };
     let renderer = Renderer::new()?;
     let (mut lo, mut hi) = bounds(&[&hair, &hint, &guides], &head);
     if let Some((a, b)) = extra.as_ref().and_then(|m| m.bounds()) {
