@@ -34,6 +34,10 @@ pub enum Command {
     Export(ExportArgs),
     /// Import hair cards (.obj) or strands (.tfx, .hair, .data) as strips.
     Import(crate::import::ImportArgs),
+    /// Train the strip-pair network from scratch.
+    Train(crate::models_cmd::TrainArgs),
+    /// Evaluate the network (the shipped one by default) on held-out queries against the baseline.
+    Eval(crate::models_cmd::EvalArgs),
     /// Render a style, or the suggestion for guides, to PNG (works without a GPU through lavapipe).
     Render(crate::render_cmd::RenderArgs),
     /// Suggest a complete hairstyle for guide strokes.
@@ -53,6 +57,10 @@ pub enum Command {
         /// Database seed.
         #[arg(long, default_value_t = DEFAULT_SEED)]
         seed: u64,
+        /// Which classifier picks the style: the shipped strip-pair network, or the nearest-strip
+        /// baseline.
+        #[arg(long, default_value = "network", value_parser = ["network", "baseline"])]
+        classifier: String,
     },
     /// Benchmarks.
     Bench {
@@ -164,6 +172,8 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
         },
         Command::Export(args) => export(&args),
         Command::Import(args) => crate::import::run(&args),
+        Command::Train(args) => crate::models_cmd::run_train(&args),
+        Command::Eval(args) => crate::models_cmd::run_eval(&args),
         Command::Render(args) => crate::render_cmd::run(&args),
         Command::Demo { out, seed } => demo(&out, seed),
         Command::Suggest {
@@ -172,9 +182,24 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             out,
             json,
             seed,
+            classifier,
         } => {
             let world = World::load(seed)?;
-            crate::suggest::run_suggest(&world, &guides, style.as_deref(), out.as_deref(), json)
+            let network;
+            let chosen: &dyn hairbrush_core::suggest::StyleClassifier = if classifier == "network" {
+                network = crate::models_cmd::load_net(None)?.0;
+                &network
+            } else {
+                &hairbrush_core::suggest::NearestStripBaseline
+            };
+            crate::suggest::run_suggest(
+                &world,
+                &guides,
+                style.as_deref(),
+                out.as_deref(),
+                json,
+                chosen,
+            )
         }
         Command::Bench { what } => match what {
             BenchWhat::Suggest {

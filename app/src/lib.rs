@@ -8,6 +8,7 @@ pub mod cli;
 pub mod context;
 pub mod export;
 pub mod import;
+pub mod models_cmd;
 pub mod render;
 pub mod render_cmd;
 pub mod suggest;

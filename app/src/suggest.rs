@@ -7,7 +7,7 @@ use hairbrush_core::db::{Database, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::strip::Strip;
-use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, StyleClassifier, SuggestConfig};
 use serde_json::json;
 use std::path::Path;
 use std::time::Instant;
@@ -37,12 +37,13 @@ pub fn run_suggest(
     style: Option<&str>,
     out: Option<&Path>,
     as_json: bool,
+    classifier: &dyn StyleClassifier,
 ) -> Result<()> {
     let guides = read_guides(guides_path)?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
     let t0 = Instant::now();
     let strips = guides.strips(&world.head)?;
-    let suggestion = engine.suggest(&strips, &[], &NearestStripBaseline, style)?;
+    let suggestion = engine.suggest(&strips, &[], classifier, style)?;
     let mesh = suggestion.mesh(engine.config.n_cross)?;
     let latency_us = t0.elapsed().as_secs_f64() * 1e6;
     let top5: Vec<&str> = suggestion

@@ -1,6 +1,20 @@
 //! # hairbrush-models
 //!
-//! Home of the strip-pair hairstyle classifier of the paper's "Hairstyle prediction" section (candle):
-//! training, held-out evaluation, shipped weights and deterministic inference behind core's classifier
-//! trait. Nothing is implemented here yet; the prediction issue fills this crate. Until then the
-//! product uses core's built-in nearest-strip baseline, and this crate exposes no API.
+//! The strip-pair hairstyle classifier of the paper's "Hairstyle prediction" section, in candle:
+//! the network ([`net`]), what it sees ([`features`]), generated training and held-out queries
+//! ([`data`]), training ([`train`]), held-out evaluation against core's baseline ([`eval`]) and
+//! inference behind core's `StyleClassifier` trait ([`classifier`]). One network covers every style
+//! of the database (scalp, beard and eyebrow).
+
+pub mod classifier;
+pub mod data;
+pub mod error;
+pub mod eval;
+pub mod features;
+pub mod net;
+pub mod train;
+pub mod weights;
+
+pub use classifier::PairNet;
+pub use error::{ModelError, Result};
+pub use net::{Config, Model};

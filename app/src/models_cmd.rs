@@ -1,0 +1,209 @@
+//! The `train` and `eval` commands: the strip-pair network trained from scratch on the generated
+//! database (with a progress bar), and evaluated on held-out queries against the baseline.
+
+use crate::context::World;
+use anyhow::{Context as _, Result, bail};
+use hairbrush_core::db::{DEFAULT_SEED, GENERATOR_VERSION};
+use hairbrush_models::PairNet;
+use hairbrush_models::classifier::sha256_hex;
+use hairbrush_models::eval::{evaluate, held_out};
+use hairbrush_models::net::Config;
+use hairbrush_models::train::{TrainConfig, train};
+use hairbrush_models::weights::{CheckSet, WeightsMeta, load, shipped};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Seed of the check set recorded beside weights.
+pub const CHECK_SEED: u64 = 0xc4ec_0001;
+/// Queries per strip count in the check set.
+pub const CHECK_PER_COUNT: usize = 20;
+/// Seed of the held-out evaluation set (training draws from other streams and other models).
+pub const EVAL_SEED: u64 = 0xe7a1_0001;
+
+/// Arguments of `train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Seed of initialisation and training data.
+    #[arg(long, default_value_t = TrainConfig::default().seed)]
+    pub seed: u64,
+    /// Epochs (of 100 batches of 64 queries).
+    #[arg(long, default_value_t = TrainConfig::default().epochs)]
+    pub epochs: usize,
+    /// Output weights (.safetensors); the metadata goes beside it (.json).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Arguments of `eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Weights to evaluate (their .json beside them); the shipped network when left out.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Held-out queries per strip count (1, 2, 3, 6, 10).
+    #[arg(long, default_value_t = 250)]
+    pub per_count: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn meta_path(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+/// Loads weights and their metadata from files, or the shipped network.
+pub fn load_net(weights: Option<&Path>) -> Result<(PairNet, WeightsMeta)> {
+    match weights {
+        None => shipped().context("loading the shipped network"),
+        Some(path) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+            let meta_file = meta_path(path);
+            let meta = std::fs::read(&meta_file).with_context(|| {
+                format!(
+                    "reading {} (the metadata beside the weights)",
+                    meta_file.display()
+                )
+            })?;
+            load(&bytes, &meta, hairbrush_core::head::HeadFrame::HM08)
+                .with_context(|| format!("loading {}", path.display()))
+        }
+    }
+}
+
+/// Runs `train`.
+pub fn run_train(args: &TrainArgs) -> Result<()> {
+    if !(1..=1000).contains(&args.epochs) {
+        bail!("--epochs must be 1..=1000");
+    }
+    if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        bail!("--out must name a .safetensors file");
+    }
+    let world = World::load(DEFAULT_SEED)?;
+    let config = Config::paper(world.db.styles.iter().map(|s| s.id.clone()).collect());
+    let settings = TrainConfig {
+        seed: args.seed,
+        epochs: args.epochs,
+        ..TrainConfig::default()
+    };
+    let total = (settings.epochs * settings.steps_per_epoch) as u64;
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} epoch {prefix} {msg} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let t0 = Instant::now();
+    let (mut loss_avg, mut acc_avg) = (0.0f32, 0.0f32);
+    let (varmap, model) = train(&world.db, &world.head, &config, &settings, |p| {
+        // Smoothed over about 50 batches.
+        let a = if p.step == 0 { 1.0 } else { 0.02 };
+        loss_avg += (p.loss - loss_avg) * a;
+        acc_avg += (p.accuracy - acc_avg) * a;
+        bar.set_prefix(format!("{}/{}", p.epoch + 1, settings.epochs));
+        bar.set_message(format!("loss {loss_avg:.3} acc {:.1} %", acc_avg * 100.0));
+        bar.inc(1);
+        // Without a terminal the bar is hidden: one line per epoch instead.
+        if bar.is_hidden() && (p.step + 1) % settings.steps_per_epoch == 0 {
+            eprintln!(
+                "epoch {}/{}: loss {loss_avg:.3}, batch accuracy {:.1} %",
+                p.epoch + 1,
+                settings.epochs,
+                acc_avg * 100.0
+            );
+        }
+    })?;
+    bar.finish();
+    let train_seconds = t0.elapsed().as_secs_f64();
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    varmap
+        .save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let bytes = std::fs::read(&args.out)?;
+    let hash = sha256_hex(&bytes);
+    let net = PairNet::from_model(model, config.clone(), world.head.frame(), hash.clone());
+    let check = held_out(&world.db, &world.head, CHECK_PER_COUNT, CHECK_SEED);
+    let report = evaluate(&net, &world.db, &check, true)?;
+    let meta = WeightsMeta {
+        format: "hairbrush-pairnet".into(),
+        version: 1,
+        config,
+        generator_version: GENERATOR_VERSION,
+        database_digest: world.db.digest_hex(),
+        weights_sha256: hash,
+        seed: settings.seed,
+        epochs: settings.epochs,
+        steps: settings.epochs * settings.steps_per_epoch,
+        batch: settings.batch,
+        train_seconds,
+        check: CheckSet {
+            seed: CHECK_SEED,
+            per_count: CHECK_PER_COUNT,
+            top1: report.top1,
+            top5: report.top5,
+        },
+    };
+    std::fs::write(
+        meta_path(&args.out),
+        serde_json::to_string_pretty(&meta)? + "\n",
+    )?;
+    println!(
+        "trained in {train_seconds:.0} s; check set top-1 {:.1} %, top-5 {:.1} % -> {}",
+        report.top1 * 100.0,
+        report.top5 * 100.0,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Runs `eval`.
+pub fn run_eval(args: &EvalArgs) -> Result<()> {
+    if !(1..=10_000).contains(&args.per_count) {
+        bail!("--per-count must be 1..=10000");
+    }
+    // Inference is timed on one thread (candle reads RAYON_NUM_THREADS at every product): run
+    // again with it set when it is not.
+    if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
+        let status = std::process::Command::new(std::env::current_exe()?)
+            .args(std::env::args_os().skip(1))
+            .env("RAYON_NUM_THREADS", "1")
+            .status()
+            .context("running the evaluation single-threaded")?;
+        if status.success() {
+            return Ok(());
+        }
+        std::process::exit(status.code().unwrap_or(1));
+    }
+    let (net, meta) = load_net(args.weights.as_deref())?;
+    let world = World::load(DEFAULT_SEED)?;
+    if meta.database_digest != world.db.digest_hex() {
+        eprintln!(
+            "warning: the network was trained on database {} but this database is {}",
+            meta.database_digest,
+            world.db.digest_hex()
+        );
+    }
+    let queries = held_out(&world.db, &world.head, args.per_count, EVAL_SEED);
+    let report = evaluate(&net, &world.db, &queries, false)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} held-out queries: network top-1 {:.1} %, top-5 {:.1} %; baseline top-1 {:.1} %, top-5 {:.1} %; 6-strip inference p50 {:.0} µs, p99 {:.0} µs",
+            report.n_queries,
+            report.top1 * 100.0,
+            report.top5 * 100.0,
+            report.baseline_top1 * 100.0,
+            report.baseline_top5 * 100.0,
+            report.inference_p50_us,
+            report.inference_p99_us
+        );
+    }
+    Ok(())
+}

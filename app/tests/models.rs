@@ -1,0 +1,121 @@
+//! `hairbrush train` and `hairbrush eval` as users meet them: a short training run writes weights and
+//! their metadata (hash, database version), `eval --json` has the documented fields for the shipped
+//! and a freshly trained network, damaged weights are refused clearly, and `suggest` names the
+//! classifier it used.
+
+mod common;
+use common::{hairbrush, temp_dir};
+
+fn json_of(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn eval_reports_the_documented_fields() {
+    let report = json_of(&hairbrush(&["eval", "--per-count", "4", "--json"]));
+    for field in [
+        "top1",
+        "top5",
+        "baseline_top1",
+        "baseline_top5",
+        "inference_p50_us",
+        "inference_p99_us",
+    ] {
+        let v = report[field].as_f64().unwrap_or(-1.0);
+        assert!(v >= 0.0, "{field} in {report}");
+    }
+    assert_eq!(report["n_queries"].as_u64(), Some(20), "{report}");
+    assert!(report["top5"].as_f64() >= report["top1"].as_f64());
+    assert!(
+        report["classifier"]
+            .as_str()
+            .unwrap_or("")
+            .starts_with("pairnet-")
+    );
+}
+
+#[test]
+fn a_short_training_run_writes_weights_that_load() {
+    let dir = temp_dir("train");
+    let weights = dir.join("net.safetensors");
+    let w = weights.display().to_string();
+    let out = hairbrush(&["train", "--epochs", "1", "--seed", "4", "--out", &w]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("net.json")).expect("metadata"))
+            .expect("json");
+    assert_eq!(meta["format"], "hairbrush-pairnet");
+    assert_eq!(meta["seed"], 4);
+    assert_eq!(meta["weights_sha256"].as_str().map(str::len), Some(64));
+    assert_eq!(meta["database_digest"].as_str().map(str::len), Some(64));
+    // Training is deterministic: the same seed gives the same weights, byte for byte.
+    let again = dir.join("again.safetensors");
+    let out = hairbrush(&[
+        "train",
+        "--epochs",
+        "1",
+        "--seed",
+        "4",
+        "--out",
+        &again.display().to_string(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&again).expect("again"),
+        std::fs::read(&weights).expect("weights")
+    );
+    let report = json_of(&hairbrush(&[
+        "eval",
+        "--weights",
+        &w,
+        "--per-count",
+        "2",
+        "--json",
+    ]));
+    assert_eq!(report["n_queries"].as_u64(), Some(10));
+    // Damaged weights: refused, naming the problem.
+    let mut bytes = std::fs::read(&weights).expect("weights");
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&weights, bytes).expect("write");
+    let out = hairbrush(&["eval", "--weights", &w, "--json"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("SHA-256"), "{stderr}");
+    let out = hairbrush(&["train", "--epochs", "0", "--out", &w]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn suggest_names_the_classifier_it_used() {
+    let guides = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/docs/guides/guides-ponytail.json"
+    );
+    for (flag, prefix) in [("network", "pairnet-"), ("baseline", "baseline-")] {
+        let report = json_of(&hairbrush(&[
+            "suggest",
+            "--guides",
+            guides,
+            "--classifier",
+            flag,
+            "--json",
+        ]));
+        let name = report["classifier"].as_str().unwrap_or_default();
+        assert!(name.starts_with(prefix), "{flag}: {report}");
+        assert_eq!(report["top5"].as_array().map(Vec::len), Some(5), "{report}");
+    }
+}

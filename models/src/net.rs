@@ -1,0 +1,105 @@
+//! The strip-pair network of the paper's Figure 8: every pair of input strips (2 × 30 samples × 3
+//! coordinates = 180 values) through two shared fully connected layers, max-pooled over the pairs
+//! into a global feature, then two fully connected layers to one logit per style. candle's shape:
+//! [`Config`] (serde) + [`Model::new`]`(&cfg, vb)` + [`Model::forward`]; tensor names
+//! (`pair.fc1`, `pair.fc2`, `head.fc1`, `head.fc2`, each `.weight`/`.bias`) are the names in the
+//! weights file.
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
+use hairbrush_core::strip::N_SAMPLES;
+use serde::{Deserialize, Serialize};
+
+/// Values per input pair.
+pub const PAIR_INPUT: usize = 2 * N_SAMPLES * 3;
+
+/// Network settings, and the styles its outputs stand for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    /// Width of the two shared pair layers.
+    pub pair_hidden: usize,
+    /// Width of the hidden layer after pooling.
+    pub head_hidden: usize,
+    /// Style ids, in output order (scalp, beard and eyebrow styles in one network).
+    pub style_ids: Vec<String>,
+}
+
+impl Config {
+    /// The paper-sized network for `style_ids`.
+    pub fn paper(style_ids: Vec<String>) -> Self {
+        Self {
+            pair_hidden: 256,
+            head_hidden: 128,
+            style_ids,
+        }
+    }
+
+    /// Number of outputs.
+    pub fn n_styles(&self) -> usize {
+        self.style_ids.len()
+    }
+}
+
+/// The network.
+#[derive(Debug, Clone)]
+pub struct Model {
+    pair_fc1: Linear,
+    pair_fc2: Linear,
+    head_fc1: Linear,
+    head_fc2: Linear,
+}
+
+impl Model {
+    /// The layers, with weights from `vb`.
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let pair = vb.pp("pair");
+        let head = vb.pp("head");
+        Ok(Self {
+            pair_fc1: linear(PAIR_INPUT, cfg.pair_hidden, pair.pp("fc1"))?,
+            pair_fc2: linear(cfg.pair_hidden, cfg.pair_hidden, pair.pp("fc2"))?,
+            head_fc1: linear(cfg.pair_hidden, cfg.head_hidden, head.pp("fc1"))?,
+            head_fc2: linear(cfg.head_hidden, cfg.n_styles(), head.pp("fc2"))?,
+        })
+    }
+
+    /// Logits (1, n_styles) for `strips` of shape (n, 90) in canonical order — the same network as
+    /// [`Model::forward`] on their pairs, cheaper: the first layer is linear in each half of a pair,
+    /// so it is applied once per strip (`W₁ = [A B]`, `A·sᵢ + B·sⱼ + b`) and only summed per pair.
+    pub fn forward_strips(&self, strips: &Tensor) -> Result<Tensor> {
+        let n = strips.dim(0)?;
+        let half = PAIR_INPUT / 2;
+        let w1 = self.pair_fc1.weight();
+        let first = strips.matmul(&w1.narrow(1, 0, half)?.t()?)?;
+        let second = strips.matmul(&w1.narrow(1, half, half)?.t()?)?;
+        let (left, right): (Vec<u32>, Vec<u32>) = if n == 1 {
+            (vec![0], vec![0])
+        } else {
+            (0..n as u32)
+                .flat_map(|i| (i + 1..n as u32).map(move |j| (i, j)))
+                .unzip()
+        };
+        let device = strips.device();
+        let left = Tensor::from_vec(left.clone(), left.len(), device)?;
+        let right = Tensor::from_vec(right.clone(), right.len(), device)?;
+        let mut x = (first.index_select(&left, 0)? + second.index_select(&right, 0)?)?;
+        if let Some(b) = self.pair_fc1.bias() {
+            x = x.broadcast_add(b)?;
+        }
+        let x = self.pair_fc2.forward(&x.relu()?)?.relu()?;
+        let pooled = x.max_keepdim(0)?;
+        let x = self.head_fc1.forward(&pooled)?.relu()?;
+        self.head_fc2.forward(&x)
+    }
+
+    /// `pairs` of shape (batch, n_pairs, 180) → logits (batch, n_styles).
+    pub fn forward(&self, pairs: &Tensor) -> Result<Tensor> {
+        let (batch, n_pairs, width) = pairs.dims3()?;
+        let x = pairs.reshape((batch * n_pairs, width))?;
+        let x = self.pair_fc1.forward(&x)?.relu()?;
+        let x = self.pair_fc2.forward(&x)?.relu()?;
+        let hidden = x.dim(1)?;
+        let pooled = x.reshape((batch, n_pairs, hidden))?.max(1)?;
+        let x = self.head_fc1.forward(&pooled)?.relu()?;
+        self.head_fc2.forward(&x)
+    }
+}

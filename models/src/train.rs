@@ -1,0 +1,161 @@
+//! Training from scratch: weights initialised from the project's own seeded generator in sorted name
+//! order (candle's CPU device cannot be seeded), batches of generated queries ([`crate::data`]) with
+//! one strip count per batch, AdamW, cross-entropy. Deterministic for a seed.
+
+use crate::data::{Split, draw_query};
+use crate::error::{ModelError, Result};
+use crate::features::{Perturbation, n_pairs, pairs_of_axes};
+use crate::net::{Config, Model, PAIR_INPUT};
+use candle_core::{D, DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use hairbrush_core::db::Database;
+use hairbrush_core::head::Head;
+use hairbrush_core::rng::SplitMix64;
+
+/// Training settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainConfig {
+    /// Seed of initialisation and data.
+    pub seed: u64,
+    /// Epochs of `steps_per_epoch` batches.
+    pub epochs: usize,
+    /// Batches per epoch.
+    pub steps_per_epoch: usize,
+    /// Queries per batch.
+    pub batch: usize,
+    /// Peak learning rate (AdamW), decayed linearly over the last half of training.
+    pub learning_rate: f64,
+    /// How drawn strokes differ from database strips.
+    pub perturbation: Perturbation,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            epochs: 24,
+            steps_per_epoch: 100,
+            batch: 64,
+            learning_rate: 2e-3,
+            perturbation: Perturbation::default(),
+        }
+    }
+}
+
+/// One report per step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Epoch (from 0).
+    pub epoch: usize,
+    /// Step within all training (from 0).
+    pub step: usize,
+    /// Total steps.
+    pub total_steps: usize,
+    /// Cross-entropy of this batch.
+    pub loss: f32,
+    /// Top-1 accuracy on this batch.
+    pub accuracy: f32,
+}
+
+/// A fresh network with weights drawn from `seed` (uniform ±1/√fan_in, as PyTorch's default).
+pub fn init(config: &Config, seed: u64) -> Result<(VarMap, Model)> {
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let model = Model::new(config, vb)?;
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = SplitMix64::new(seed ^ 0x1a17_0001);
+    for name in names {
+        let var = &data[name];
+        let dims = var.dims().to_vec();
+        let fan_in = if name.ends_with(".bias") {
+            let weight = name.trim_end_matches(".bias").to_string() + ".weight";
+            data.get(&weight)
+                .map_or(1, |w| w.dims().get(1).copied().unwrap_or(1))
+        } else {
+            dims.get(1).copied().unwrap_or(1)
+        };
+        let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+        let n: usize = dims.iter().product();
+        let values: Vec<f32> = (0..n).map(|_| rng.range(-bound, bound)).collect();
+        var.set(&Tensor::from_vec(values, dims.as_slice(), &Device::Cpu)?)?;
+    }
+    drop(data);
+    Ok((varmap, model))
+}
+
+/// Trains a network on `db`; `progress` is called after every step.
+pub fn train(
+    db: &Database,
+    head: &Head,
+    config: &Config,
+    settings: &TrainConfig,
+    mut progress: impl FnMut(&Progress),
+) -> Result<(VarMap, Model)> {
+    let (varmap, model) = init(config, settings.seed)?;
+    let mut optimizer = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: settings.learning_rate,
+            weight_decay: 1e-4,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let frame = head.frame();
+    let mut rng = SplitMix64::new(settings.seed ^ 0xda7a_0002);
+    let total = settings.epochs * settings.steps_per_epoch;
+    for step in 0..total {
+        // Linear decay over the second half.
+        let progress_fraction = step as f64 / total.max(1) as f64;
+        let lr = if progress_fraction < 0.5 {
+            settings.learning_rate
+        } else {
+            settings.learning_rate * (2.0 * (1.0 - progress_fraction)).max(0.02)
+        };
+        optimizer.set_learning_rate(lr);
+        let n_strips = 1 + rng.below(10);
+        let mut rows = Vec::with_capacity(settings.batch * n_pairs(n_strips) * PAIR_INPUT);
+        let mut labels = Vec::with_capacity(settings.batch);
+        for _ in 0..settings.batch {
+            let style = rng.below(db.styles.len());
+            let q = draw_query(
+                db,
+                head,
+                style,
+                n_strips,
+                Split::Train,
+                &settings.perturbation,
+                &mut rng,
+            );
+            rows.extend(pairs_of_axes(&q.axes, &frame));
+            labels.push(q.style as u32);
+        }
+        let pairs = Tensor::from_vec(
+            rows,
+            (settings.batch, n_pairs(n_strips), PAIR_INPUT),
+            &Device::Cpu,
+        )?;
+        let targets = Tensor::from_vec(labels, settings.batch, &Device::Cpu)?;
+        let logits = model.forward(&pairs)?;
+        let loss = candle_nn::loss::cross_entropy(&logits, &targets)?;
+        optimizer.backward_step(&loss)?;
+        let predicted = logits.argmax(D::Minus1)?;
+        let correct = predicted
+            .eq(&targets)?
+            .to_dtype(DType::F32)?
+            .mean_all()?
+            .to_scalar::<f32>()?;
+        progress(&Progress {
+            epoch: step / settings.steps_per_epoch.max(1),
+            step,
+            total_steps: total,
+            loss: loss.to_scalar::<f32>()?,
+            accuracy: correct,
+        });
+    }
+    Ok((varmap, model))
+}

@@ -1,0 +1,128 @@
+//! The strip-pair network: shapes, the per-strip fast path equal to the pair forward, permutation
+//! invariance, the shipped weights reproducing their recorded check-set accuracy on the database
+//! they were trained on, and clear errors for corrupt or mismatched weights.
+
+use candle_core::{DType, Device, Tensor};
+use hairbrush_core::db::{DEFAULT_SEED, Database};
+use hairbrush_core::glam::Vec3;
+use hairbrush_core::head::{Head, HeadFrame};
+use hairbrush_core::strip::Axis;
+use hairbrush_models::eval::{evaluate, held_out};
+use hairbrush_models::features::{n_pairs, pairs_of_axes};
+use hairbrush_models::net::{Config, PAIR_INPUT};
+use hairbrush_models::train::init;
+use hairbrush_models::weights::{SHIPPED_META, SHIPPED_WEIGHTS, WeightsMeta, load, shipped};
+use hairbrush_models::{ModelError, PairNet};
+
+fn config(n: usize) -> Config {
+    Config::paper((0..n).map(|i| format!("style-{i}")).collect())
+}
+
+fn axes(n: usize) -> Vec<Axis> {
+    (0..n)
+        .map(|s| {
+            std::array::from_fn(|k| {
+                let t = k as f32 / 29.0;
+                Vec3::new(
+                    0.3 * s as f32 - 0.6,
+                    8.4 - t,
+                    0.5 - 0.8 * t + 0.05 * s as f32,
+                )
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn shapes_and_the_fast_path_agree_with_the_pair_forward() {
+    let cfg = config(7);
+    let (_, model) = init(&cfg, 3).expect("init");
+    let x = Tensor::zeros((2, 15, PAIR_INPUT), DType::F32, &Device::Cpu).expect("zeros");
+    assert_eq!(model.forward(&x).expect("forward").dims(), &[2, 7]);
+    let frame = HeadFrame::HM08;
+    for n in [1usize, 2, 3, 6, 10] {
+        let a = axes(n);
+        let rows = pairs_of_axes(&a, &frame);
+        assert_eq!(rows.len(), n_pairs(n) * PAIR_INPUT);
+        let pairs =
+            Tensor::from_vec(rows, (1, n_pairs(n), PAIR_INPUT), &Device::Cpu).expect("pairs");
+        let slow: Vec<f32> = model
+            .forward(&pairs)
+            .expect("forward")
+            .flatten_all()
+            .expect("flat")
+            .to_vec1()
+            .expect("vec");
+        let net = PairNet::from_model(model.clone(), cfg.clone(), frame, "test".into());
+        let probs = net.probabilities(&a).expect("probabilities");
+        let sum: f32 = probs.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-5);
+        // Softmax of the pair forward's logits equals the fast path's probabilities.
+        let max = slow.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let exp: Vec<f32> = slow.iter().map(|l| (l - max).exp()).collect();
+        let z: f32 = exp.iter().sum();
+        for (p, e) in probs.iter().zip(&exp) {
+            assert!((p - e / z).abs() < 1e-5, "{n} strips: {p} vs {}", e / z);
+        }
+    }
+}
+
+#[test]
+fn the_order_of_the_strips_does_not_change_the_output() {
+    let cfg = config(5);
+    let (_, model) = init(&cfg, 9).expect("init");
+    let net = PairNet::from_model(model, cfg, HeadFrame::HM08, "test".into());
+    let a = axes(6);
+    let reference = net.probabilities(&a).expect("p");
+    for rotation in 1..6 {
+        let mut b = a.clone();
+        b.rotate_left(rotation);
+        b.swap(0, 3);
+        assert_eq!(net.probabilities(&b).expect("p"), reference);
+    }
+    assert!(net.probabilities(&[]).is_err());
+    let mut bad = axes(2);
+    bad[1][4].x = f32::NAN;
+    assert!(matches!(net.probabilities(&bad), Err(ModelError::Input(_))));
+}
+
+#[test]
+fn the_shipped_weights_give_their_recorded_accuracy() {
+    let (net, meta) = shipped().expect("shipped weights load");
+    let head = Head::hm08().expect("head");
+    let db = Database::generate(&head, DEFAULT_SEED).expect("db");
+    assert_eq!(
+        meta.database_digest,
+        db.digest_hex(),
+        "trained on this database"
+    );
+    assert_eq!(
+        net.config().style_ids,
+        db.styles.iter().map(|s| s.id.clone()).collect::<Vec<_>>()
+    );
+    let check = held_out(&db, &head, meta.check.per_count, meta.check.seed);
+    let report = evaluate(&net, &db, &check, true).expect("evaluate");
+    assert_eq!(report.top1, meta.check.top1, "{report:?}");
+    assert_eq!(report.top5, meta.check.top5, "{report:?}");
+}
+
+#[test]
+fn corrupt_or_mismatched_weights_get_clear_errors() {
+    let frame = HeadFrame::HM08;
+    let err = PairNet::from_safetensors(b"garbage", config(3), frame).expect_err("garbage");
+    assert!(err.to_string().contains("not a safetensors file"), "{err}");
+    let meta: WeightsMeta = serde_json::from_slice(SHIPPED_META).expect("meta");
+    let mut other = meta.config.clone();
+    other.style_ids.push("one-more".into());
+    let err = PairNet::from_safetensors(SHIPPED_WEIGHTS, other, frame).expect_err("mismatch");
+    assert!(err.to_string().contains("do not fit"), "{err}");
+    let mut damaged = SHIPPED_WEIGHTS.to_vec();
+    let last = damaged.len() - 1;
+    damaged[last] ^= 0x55;
+    let err = load(&damaged, SHIPPED_META, frame).expect_err("hash");
+    assert!(err.to_string().contains("SHA-256"), "{err}");
+    let err = load(SHIPPED_WEIGHTS, b"{}", frame).expect_err("meta");
+    assert!(matches!(err, ModelError::Metadata(_)), "{err}");
+    let truncated = &SHIPPED_WEIGHTS[..SHIPPED_WEIGHTS.len() / 2];
+    assert!(PairNet::from_safetensors(truncated, meta.config, frame).is_err());
+}
