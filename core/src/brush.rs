@@ -272,6 +272,40 @@ pub fn anchor_root(head: &Head, points: &mut [Vec3]) {
     }
 }
 
+/// Weight of a propagated manual deformation on a strip whose root is at `root`: a Gaussian (σ =
+/// `sigma`) of its distance to the nearest selected root; 0 when `sigma` is not positive.
+pub fn propagation_weight(selected_roots: &[Vec3], root: Vec3, sigma: f32) -> f32 {
+    if sigma <= 0.0 || selected_roots.is_empty() {
+        return 0.0;
+    }
+    let d2 = selected_roots
+        .iter()
+        .map(|r| r.distance_squared(root))
+        .fold(f32::INFINITY, f32::min);
+    libm::expf(-d2 / (2.0 * sigma * sigma))
+}
+
+/// Moves one strip by `offset` at its tip, root fixed ([`root_fixed_weight`] along it), keeping its
+/// samples out of the head and its widths and curvature; frames are rebuilt from the root normal.
+/// Offsets under 1e-4 of the head radius leave the strip untouched.
+pub fn deform_strip(head: &Head, strip: &mut Strip, offset: Vec3) {
+    let radius = head.frame().radius;
+    if offset.length() < 1e-4 * radius {
+        return;
+    }
+    let clearance = 0.01 * radius;
+    let mut axis: Axis = strip.points;
+    for (k, p) in axis.iter_mut().enumerate().skip(1) {
+        *p = head.push_out_fast(*p + offset * root_fixed_weight(k), clearance);
+    }
+    let normal = strip.frames[0].n;
+    let widths = strip.widths;
+    let curvature = strip.curvature;
+    *strip = Strip::from_axis(axis, StripStyle::default(), normal);
+    strip.widths = widths;
+    strip.curvature = curvature;
+}
+
 /// Weight of a manual or propagated deformation at sample `k`: 0 at the root, 1 at the tip.
 pub fn root_fixed_weight(k: usize) -> f32 {
     crate::db::grow::smoothstep(0.0, 1.0, k as f32 / (N_SAMPLES - 1) as f32)
@@ -302,32 +336,15 @@ pub fn deform_strips(
         });
     }
     let roots: Vec<Vec3> = selected.iter().map(|&i| strips[i].points[0]).collect();
-    let clearance = 0.01 * head.frame().radius;
     for (i, strip) in strips.iter_mut().enumerate() {
         let weight = if selected.contains(&i) {
             1.0
-        } else if propagate && sigma > 0.0 {
-            let d = roots
-                .iter()
-                .map(|r| r.distance(strip.points[0]))
-                .fold(f32::INFINITY, f32::min);
-            libm::expf(-(d * d) / (2.0 * sigma * sigma))
+        } else if propagate {
+            propagation_weight(&roots, strip.points[0], sigma)
         } else {
             0.0
         };
-        if weight < 1e-4 {
-            continue;
-        }
-        let mut axis: Axis = strip.points;
-        for (k, p) in axis.iter_mut().enumerate().skip(1) {
-            *p = head.push_out_fast(*p + offset * (weight * root_fixed_weight(k)), clearance);
-        }
-        let normal = strip.frames[0].n;
-        let widths = strip.widths;
-        let curvature = strip.curvature;
-        *strip = Strip::from_axis(axis, StripStyle::default(), normal);
-        strip.widths = widths;
-        strip.curvature = curvature;
+        deform_strip(head, strip, offset * weight);
     }
     Ok(())
 }

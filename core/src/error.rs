@@ -79,6 +79,26 @@ pub enum CoreError {
     /// Hair geometry could not be imported (no usable cards or strands, inconsistent topology).
     #[error("import failed: {0}")]
     Import(String),
+    /// Bytes that should hold an op or a document could not be decoded.
+    #[error("decode error: {0}")]
+    Decode(String),
+    /// An op written by a newer (or unknown) schema.
+    #[error("unknown op schema version {found}; this build reads version {supported}")]
+    Schema {
+        /// The version found.
+        found: u32,
+        /// The version this build reads.
+        supported: u32,
+    },
+    /// An op that is malformed or cannot apply (it names an unknown op or strip, its recomputed
+    /// geometry differs from what was accepted, ...).
+    #[error("op {op}: {message}")]
+    InvalidOp {
+        /// The op's id (`actor/seq`), or its index in the log.
+        op: String,
+        /// What is wrong.
+        message: String,
+    },
     /// Export failed (image encoding, size limits).
     #[error("export failed: {0}")]
     Export(String),

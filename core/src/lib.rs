@@ -34,6 +34,7 @@ pub mod levelset;
 pub mod mesh;
 pub mod obj;
 pub mod rng;
+pub mod session;
 pub mod strip;
 pub mod suggest;
 

@@ -1,0 +1,329 @@
+//! The op schema: what one entry of a session's log says, and its exact binary encoding.
+//!
+//! Every op carries an id (the replica's actor and a counter), its author, a wall-clock time (for
+//! replay timelines only, never for logic), and a body. Floats are stored as their f32 bits
+//! (postcard writes them little-endian), so the log is the truth, byte for byte. An encoded op starts
+//! with the schema version as a varint, so a newer log is refused with a clear error instead of being
+//! misread.
+
+use super::geometry::QuantisedStrips;
+use crate::brush::Stroke;
+use crate::error::{CoreError, Result};
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Version of the op encoding this build writes and reads.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Largest encoded op accepted (a giant accept of many thousand strips stays well under it).
+pub const MAX_OP_BYTES: usize = 16 << 20;
+
+/// Most strip ids one delete or deform may name.
+pub const MAX_SELECTION: usize = 200_000;
+
+/// A replica's identity: 16 bytes, the automerge actor id of the replica that made the op.
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ActorId(pub [u8; 16]);
+
+impl ActorId {
+    /// A deterministic actor for a name (scripted sessions, tests): the first 16 bytes of
+    /// SHA-256("hairbrush actor:" + name).
+    pub fn for_name(name: &str) -> Self {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(b"hairbrush actor:");
+        h.update(name.as_bytes());
+        let d = h.finalize();
+        let mut a = [0u8; 16];
+        a.copy_from_slice(&d[..16]);
+        Self(a)
+    }
+}
+
+impl fmt::Display for ActorId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for b in &self.0[..4] {
+            write!(f, "{b:02x}")?;
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Debug for ActorId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "ActorId({self})")
+    }
+}
+
+/// The id of an op: the actor that made it and that actor's counter (from 1).
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct OpId {
+    /// Replica that made the op.
+    pub actor: ActorId,
+    /// Its counter on that replica.
+    pub seq: u64,
+}
+
+impl fmt::Display for OpId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}/{}", self.actor, self.seq)
+    }
+}
+
+impl fmt::Debug for OpId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "OpId({self})")
+    }
+}
+
+/// A strip of the model: the op that created it and its index there (the strip index in the style
+/// for an accept, the strip of the stroke for a manual stroke).
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct StripId {
+    /// The creating op.
+    pub op: OpId,
+    /// Index within what that op created.
+    pub index: u32,
+}
+
+impl fmt::Display for StripId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}#{}", self.op, self.index)
+    }
+}
+
+impl fmt::Debug for StripId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "StripId({self})")
+    }
+}
+
+/// What a stroke is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StrokeRole {
+    /// A guide: feeds the suggestion, is not part of the model.
+    Guide,
+    /// A manual strip: part of the model as drawn.
+    Manual,
+}
+
+/// Accepting (part of) the current suggestion.
+///
+/// Replay recomputes the accepted strips from what is recorded here, all of it immutable: the guide
+/// strokes, the style, and which strips of the style were kept (the user's selection after merging
+/// with the hair accepted then). The fit does not depend on the accepted hair (merging only removes
+/// strips), so the recomputation is exact even when other users edited concurrently.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Accept {
+    /// The guide strokes the suggestion was computed from, in drawing order (their last
+    /// `max_guides` strips fed it).
+    pub guides: Vec<OpId>,
+    /// The chosen style's id.
+    pub style: String,
+    /// Digest of the database the suggestion came from.
+    pub database: String,
+    /// Name of the classifier that ranked the styles (the network's weights hash).
+    pub classifier: String,
+    /// Strip indices in the style that were accepted, ascending.
+    pub strips: Vec<u32>,
+    /// SHA-256 (hex) of the quantised geometry's canonical bytes.
+    pub geometry_hash: String,
+    /// The accepted geometry itself, quantised, so a log still opens after the database changed.
+    pub geometry: QuantisedStrips,
+}
+
+/// The body of an op.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum OpBody {
+    /// A drawn stroke.
+    Stroke {
+        /// Guide or manual.
+        role: StrokeRole,
+        /// Brush, mirror, raw points, brush parameters.
+        stroke: Stroke,
+    },
+    /// Accept all or part of the suggestion.
+    Accept(Accept),
+    /// Delete strips of the model.
+    Delete {
+        /// The strips.
+        strips: Vec<StripId>,
+    },
+    /// Move strips of the model, root fixed; with `propagate`, the others follow with a falloff.
+    Deform {
+        /// The strips.
+        strips: Vec<StripId>,
+        /// Displacement at the tip.
+        offset: Vec3,
+        /// Whether the other strips follow.
+        propagate: bool,
+    },
+    /// Which head the session models on.
+    SetHead {
+        /// Its name (`hm08` for the bundled MakeHuman head).
+        head: String,
+    },
+    /// Which database and classifier the session uses.
+    SetModel {
+        /// Database digest.
+        database: String,
+        /// Classifier name.
+        classifier: String,
+    },
+    /// Undo one of the author's own ops.
+    Undo {
+        /// The op undone.
+        target: OpId,
+    },
+    /// Redo one of the author's own undone ops.
+    Redo {
+        /// The op redone.
+        target: OpId,
+    },
+}
+
+impl OpBody {
+    /// The kind's name, as the script format spells it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            OpBody::Stroke { .. } => "stroke",
+            OpBody::Accept(_) => "accept",
+            OpBody::Delete { .. } => "delete",
+            OpBody::Deform { .. } => "deform",
+            OpBody::SetHead { .. } => "set_head",
+            OpBody::SetModel { .. } => "set_model",
+            OpBody::Undo { .. } => "undo",
+            OpBody::Redo { .. } => "redo",
+        }
+    }
+
+    /// The op an undo or redo names.
+    pub fn undo_redo_target(&self) -> Option<OpId> {
+        match self {
+            OpBody::Undo { target } | OpBody::Redo { target } => Some(*target),
+            _ => None,
+        }
+    }
+}
+
+/// One entry of the log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Op {
+    /// Its id.
+    pub id: OpId,
+    /// The user who made it.
+    pub author: String,
+    /// Wall-clock time in milliseconds since the Unix epoch; for timelines only.
+    pub time_ms: u64,
+    /// What it does.
+    pub body: OpBody,
+}
+
+impl Op {
+    /// The exact encoding: schema version (varint), then the op (postcard).
+    pub fn encode(&self) -> Result<Vec<u8>> {
+        let mut out = postcard::to_stdvec(&SCHEMA_VERSION).map_err(encode_error)?;
+        out.extend(postcard::to_stdvec(self).map_err(encode_error)?);
+        Ok(out)
+    }
+
+    /// Decodes and validates an op; every failure names what is wrong.
+    pub fn decode(bytes: &[u8]) -> Result<Self> {
+        if bytes.len() > MAX_OP_BYTES {
+            return Err(CoreError::Decode(format!(
+                "op of {} bytes exceeds the limit of {MAX_OP_BYTES}",
+                bytes.len()
+            )));
+        }
+        let (version, rest): (u32, &[u8]) = postcard::take_from_bytes(bytes)
+            .map_err(|e| CoreError::Decode(format!("op without a schema version: {e}")))?;
+        if version != SCHEMA_VERSION {
+            return Err(CoreError::Schema {
+                found: version,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        let (op, rest): (Op, &[u8]) = postcard::take_from_bytes(rest)
+            .map_err(|e| CoreError::Decode(format!("malformed op: {e}")))?;
+        if !rest.is_empty() {
+            return Err(CoreError::Decode(format!(
+                "{} trailing bytes after op {}",
+                rest.len(),
+                op.id
+            )));
+        }
+        op.validate()?;
+        Ok(op)
+    }
+
+    /// Checks what the fold must be able to trust: finite, bounded numbers and sizes.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |message: String| CoreError::InvalidOp {
+            op: self.id.to_string(),
+            message,
+        };
+        if self.author.is_empty() || self.author.len() > 256 {
+            return Err(bad("an author name needs 1 to 256 bytes".into()));
+        }
+        match &self.body {
+            OpBody::Stroke { stroke, .. } => {
+                crate::strip::validate_polyline(&stroke.points).map_err(|e| bad(e.to_string()))?;
+                let p = &stroke.params;
+                for (name, v) in [
+                    ("spin_radius", p.spin_radius),
+                    ("spin_turns", p.spin_turns),
+                    ("braid_width", p.braid_width),
+                    ("braid_periods", p.braid_periods),
+                    ("width", p.width),
+                ] {
+                    if !v.is_finite() || !(0.0..=100.0).contains(&v) {
+                        return Err(bad(format!(
+                            "brush parameter {name} = {v} is out of 0..=100"
+                        )));
+                    }
+                }
+            }
+            OpBody::Accept(a) => {
+                if a.guides.is_empty() {
+                    return Err(bad("an accept names no guide".into()));
+                }
+                if a.strips.windows(2).any(|w| w[0] >= w[1]) {
+                    return Err(bad(
+                        "accepted strip indices must be strictly ascending".into()
+                    ));
+                }
+                if a.strips.len() != a.geometry.strips.len() {
+                    return Err(bad(format!(
+                        "{} strip indices but {} quantised strips",
+                        a.strips.len(),
+                        a.geometry.strips.len()
+                    )));
+                }
+                a.geometry.validate().map_err(|e| bad(e.to_string()))?;
+            }
+            OpBody::Delete { strips } | OpBody::Deform { strips, .. } => {
+                if strips.len() > MAX_SELECTION {
+                    return Err(bad(format!("{} strips selected", strips.len())));
+                }
+                if let OpBody::Deform { offset, .. } = &self.body
+                    && (!offset.is_finite() || offset.length() > 1e4)
+                {
+                    return Err(bad(format!("deformation offset {offset:?} is not finite")));
+                }
+            }
+            OpBody::SetHead { head } => {
+                if head.is_empty() || head.len() > 256 {
+                    return Err(bad("a head name needs 1 to 256 bytes".into()));
+                }
+            }
+            OpBody::SetModel { .. } | OpBody::Undo { .. } | OpBody::Redo { .. } => {}
+        }
+        Ok(())
+    }
+}
+
+fn encode_error(e: postcard::Error) -> CoreError {
+    CoreError::Decode(format!("op could not be encoded: {e}"))
+}

@@ -1,0 +1,462 @@
+//! The op log and its fold: exact encoding, recompute and trust-log replay agree, undo/redo per user,
+//! incremental appends, refolds after merges, and clear errors for bad ops.
+
+use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
+use hairbrush_core::glam::Vec3;
+use hairbrush_core::session::fold::CHECKPOINT_EVERY;
+use hairbrush_core::session::make::{self, Selection};
+use hairbrush_core::session::{
+    ActorId, FoldContext, Folder, Op, OpBody, OpMaker, ReplayMode, SCHEMA_VERSION, StripId,
+    StrokeRole,
+};
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_core::{CoreError, db::Database};
+use std::sync::OnceLock;
+
+mod common;
+use common::world;
+
+fn engine() -> &'static (Engine<'static>, String) {
+    static ENGINE: OnceLock<(Engine<'static>, String)> = OnceLock::new();
+    ENGINE.get_or_init(|| {
+        let (head, db) = world();
+        (
+            Engine::new(head, db, SuggestConfig::default()),
+            db.digest_hex(),
+        )
+    })
+}
+
+fn ctx(mode: ReplayMode) -> FoldContext<'static> {
+    let (engine, digest) = engine();
+    FoldContext {
+        engine,
+        database: digest,
+        mode,
+    }
+}
+
+/// Guide strokes: outer strips of one model of a style, as raw points.
+fn strokes_of(db: &Database, style_id: &str, model: usize, n: usize) -> Vec<Vec<Vec3>> {
+    let style = db.style(style_id).expect("style");
+    style
+        .clusters
+        .iter()
+        .take(n)
+        .map(|c| style.models[model][c[0] as usize].to_vec())
+        .collect()
+}
+
+fn guide(points: Vec<Vec3>) -> OpBody {
+    make::stroke(
+        StrokeRole::Guide,
+        Stroke {
+            brush: BrushKind::Free,
+            mirror: false,
+            points,
+            params: BrushParams::default(),
+        },
+    )
+    .expect("stroke")
+}
+
+/// Applies one op made from the folder's current state.
+fn act(folder: &mut Folder<'_>, maker: &mut OpMaker, user: &str, body: OpBody) -> Op {
+    let op = maker.op(user, 0, body);
+    let mut ops: Vec<Op> = folder.ops().iter().map(|o| (**o).clone()).collect();
+    ops.push(op.clone());
+    folder.update(&ops).expect("op folds");
+    op
+}
+
+fn mesh_hash(folder: &Folder<'_>) -> String {
+    folder.scene().mesh(3).expect("mesh").digest_hex()
+}
+
+/// A session: guides on one style, accept all; guides on another, accept near the crown.
+fn two_style_session(folder: &mut Folder<'_>, maker: &mut OpMaker) {
+    let (_, db) = world();
+    for p in strokes_of(db, "scalp-short-none", 3, 3) {
+        act(folder, maker, "ana", guide(p));
+    }
+    let body = make::accept(folder, &NearestStripBaseline, Selection::ALL).expect("accept");
+    act(folder, maker, "ana", body);
+    for p in strokes_of(db, "scalp-long-middle", 2, 3) {
+        act(folder, maker, "ana", guide(p));
+    }
+    let body = make::accept(folder, &NearestStripBaseline, Selection::ALL).expect("accept");
+    act(folder, maker, "ana", body);
+}
+
+#[test]
+fn ops_encode_exactly_and_refuse_bad_bytes() {
+    let (_, db) = world();
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    let mut points = strokes_of(db, "scalp-medium-left", 0, 1).remove(0);
+    points[3].x = f32::from_bits(points[3].x.to_bits() + 1);
+    let op = maker.op("ana", 1234, guide(points.clone()));
+    let bytes = op.encode().expect("encodes");
+    let back = Op::decode(&bytes).expect("decodes");
+    assert_eq!(back, op);
+    let OpBody::Stroke { stroke, .. } = &back.body else {
+        panic!("not a stroke")
+    };
+    for (a, b) in stroke.points.iter().zip(&points) {
+        assert_eq!(
+            a.to_array().map(f32::to_bits),
+            b.to_array().map(f32::to_bits)
+        );
+    }
+    // A newer schema version is named, not misread.
+    let mut newer = bytes.clone();
+    newer[0] = (SCHEMA_VERSION + 1) as u8;
+    assert!(matches!(
+        Op::decode(&newer),
+        Err(CoreError::Schema { found, .. }) if found == SCHEMA_VERSION + 1
+    ));
+    // Truncated and garbage bytes are decode errors.
+    for bad in [
+        &bytes[..bytes.len() / 2],
+        &[1u8, 0xff, 0xff, 0xff][..],
+        &[][..],
+    ] {
+        assert!(
+            matches!(Op::decode(bad), Err(CoreError::Decode(_))),
+            "{bad:?}"
+        );
+    }
+    // A NaN smuggled into the bytes is refused by validation.
+    let mut nan = op.clone();
+    if let OpBody::Stroke { stroke, .. } = &mut nan.body {
+        stroke.points[2].y = f32::NAN;
+    }
+    let nan_bytes = {
+        let mut v = postcard_version();
+        v.extend(encode_unchecked(&nan));
+        v
+    };
+    assert!(matches!(
+        Op::decode(&nan_bytes),
+        Err(CoreError::InvalidOp { .. })
+    ));
+}
+
+fn postcard_version() -> Vec<u8> {
+    vec![SCHEMA_VERSION as u8]
+}
+
+/// The op without its version prefix (encode does not validate).
+fn encode_unchecked(op: &Op) -> Vec<u8> {
+    op.encode().expect("encodes")[1..].to_vec()
+}
+
+#[test]
+fn recompute_and_trust_log_give_the_same_scene() {
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    two_style_session(&mut folder, &mut maker);
+    let scene = folder.scene();
+    assert!(scene.guides.is_empty(), "accepts consume their guides");
+    let n = scene.strips.len();
+    assert!(n > 100, "{n} strips");
+    let hash = mesh_hash(&folder);
+    let ops: Vec<Op> = folder.ops().iter().map(|o| (**o).clone()).collect();
+
+    let replayed = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect("replays");
+    assert_eq!(mesh_hash(&replayed), hash);
+    assert_eq!(replayed.stats().recomputed_accepts, 2);
+    let trusted = Folder::fold(ctx(ReplayMode::TrustLog), &ops).expect("trusted replay");
+    assert_eq!(trusted.stats().recomputed_accepts, 0);
+    assert_eq!(mesh_hash(&trusted), hash);
+
+    // The second accept merged: strips overlapping the first style were dropped.
+    let per_op: Vec<usize> = ops
+        .iter()
+        .filter_map(|o| match &o.body {
+            OpBody::Accept(a) => Some(a.strips.len()),
+            _ => None,
+        })
+        .collect();
+    let (_, db) = world();
+    let long = db.style("scalp-long-middle").expect("style").n_strips();
+    assert!(per_op[1] < long, "merge kept {} of {long}", per_op[1]);
+}
+
+#[test]
+fn accepted_geometry_that_differs_is_an_error_naming_the_op() {
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    two_style_session(&mut folder, &mut maker);
+    let mut ops: Vec<Op> = folder.ops().iter().map(|o| (**o).clone()).collect();
+    let k = ops
+        .iter()
+        .position(|o| matches!(o.body, OpBody::Accept(_)))
+        .expect("an accept");
+    let id = ops[k].id;
+    // Tamper consistently (hash updated): recompute catches it, trust-log does not look.
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] += 40;
+        a.geometry_hash = a.geometry.digest_hex();
+    }
+    let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("mismatch");
+    assert!(
+        matches!(&err, CoreError::InvalidOp { op, message } if *op == id.to_string() && message.contains("replay differs")),
+        "{err}"
+    );
+    assert!(Folder::fold(ctx(ReplayMode::TrustLog), &ops).is_ok());
+    // Tamper without the hash: both modes call the log corrupt.
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] += 40;
+    }
+    for mode in [ReplayMode::Recompute, ReplayMode::TrustLog] {
+        let err = Folder::fold(ctx(mode), &ops).expect_err("corrupt");
+        assert!(err.to_string().contains("corrupt"), "{err}");
+    }
+    // A database other than this build's: recompute refuses and says how to open it.
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] -= 80;
+        a.geometry_hash = a.geometry.digest_hex();
+        a.database = "0".repeat(64);
+    }
+    let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("old database");
+    assert!(err.to_string().contains("--trust-log"), "{err}");
+    // The failing fold kept the prefix before the op.
+    let mut partial = Folder::new(ctx(ReplayMode::Recompute));
+    assert!(partial.update(&ops).is_err());
+    assert_eq!(partial.ops().len(), k);
+}
+
+#[test]
+fn undo_and_redo_are_per_user_and_selective() {
+    let (_, db) = world();
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    let mut ana = OpMaker::new(ActorId::for_name("ana"));
+    let mut bo = OpMaker::new(ActorId::for_name("bo"));
+    for p in strokes_of(db, "scalp-short-none", 3, 3) {
+        act(&mut folder, &mut ana, "ana", guide(p));
+    }
+    let body = make::accept(&folder, &NearestStripBaseline, Selection::ALL).expect("accept");
+    let accept = act(&mut folder, &mut ana, "ana", body);
+    let after_accept = mesh_hash(&folder);
+    let n_accepted = folder.scene().strips.len();
+    // Bo draws a manual strip; Ana's undo still targets Ana's accept.
+    let manual = strokes_of(db, "scalp-long-middle", 0, 1).remove(0);
+    let body = make::stroke(
+        StrokeRole::Manual,
+        Stroke {
+            brush: BrushKind::Free,
+            mirror: true,
+            points: manual,
+            params: BrushParams::default(),
+        },
+    )
+    .expect("stroke");
+    act(&mut folder, &mut bo, "bo", body);
+    assert_eq!(folder.scene().strips.len(), n_accepted + 2);
+    assert_eq!(folder.undo_target("ana"), Some(accept.id));
+    let body = make::undo(&folder, "ana").expect("undo");
+    act(&mut folder, &mut ana, "ana", body);
+    assert_eq!(
+        folder.scene().strips.len(),
+        2,
+        "only Bo's mirrored pair is left"
+    );
+    assert_eq!(
+        folder.scene().guides.len(),
+        3,
+        "undoing the accept restores its guides"
+    );
+    // Ana's next undo targets her latest guide; her redo restores the accept.
+    let body = make::redo(&folder, "ana").expect("redo");
+    act(&mut folder, &mut ana, "ana", body);
+    assert_eq!(folder.scene().strips.len(), n_accepted + 2);
+    // Bo undoes his stroke: the model is back to the accepted hair exactly.
+    let body = make::undo(&folder, "bo").expect("undo");
+    act(&mut folder, &mut bo, "bo", body);
+    assert_eq!(mesh_hash(&folder), after_accept);
+    assert!(
+        make::redo(&folder, "ana").is_err(),
+        "nothing undone for Ana"
+    );
+    // An undo naming another user's op is refused and names the op.
+    let forged = bo.op("bo", 0, OpBody::Undo { target: accept.id });
+    let mut ops: Vec<Op> = folder.ops().iter().map(|o| (**o).clone()).collect();
+    ops.push(forged.clone());
+    let err = folder.update(&ops).expect_err("forged undo");
+    assert!(err.to_string().contains(&forged.id.to_string()), "{err}");
+    assert!(err.to_string().contains("their own ops"), "{err}");
+    assert_eq!(
+        mesh_hash(&folder),
+        after_accept,
+        "the failed op changed nothing"
+    );
+}
+
+#[test]
+fn appending_applies_only_the_new_op_and_merges_refold_from_a_checkpoint() {
+    let (_, db) = world();
+    let strokes = strokes_of(db, "scalp-medium-left", 1, 5);
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    let manual = |p: &Vec<Vec3>| {
+        make::stroke(
+            StrokeRole::Manual,
+            Stroke {
+                brush: BrushKind::Free,
+                mirror: false,
+                points: p.clone(),
+                params: BrushParams::default(),
+            },
+        )
+        .expect("stroke")
+    };
+    let n = 3 * CHECKPOINT_EVERY + 10;
+    let ops: Vec<Op> = (0..n)
+        .map(|i| maker.op("ana", 0, manual(&strokes[i % strokes.len()])))
+        .collect();
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    folder.update(&ops[..n - 1]).expect("folds");
+    let before = folder.stats().applied;
+    folder.update(&ops).expect("folds");
+    assert_eq!(
+        folder.stats().applied,
+        before + 1,
+        "an append applies one op"
+    );
+
+    // Another replica's op merged in before the last checkpoint: refold from that checkpoint only.
+    let mut bo = OpMaker::new(ActorId::for_name("bo"));
+    let mut merged = ops.clone();
+    let at = 2 * CHECKPOINT_EVERY + 5;
+    merged.insert(at, bo.op("bo", 0, manual(&strokes[0])));
+    let before = folder.stats().applied;
+    folder.update(&merged).expect("folds");
+    assert_eq!(
+        folder.stats().applied - before,
+        merged.len() - 2 * CHECKPOINT_EVERY
+    );
+    let fresh = Folder::fold(ctx(ReplayMode::Recompute), &merged).expect("folds");
+    assert_eq!(mesh_hash(&fresh), mesh_hash(&folder));
+
+    // Undoing an early op refolds, and the result equals a fresh fold.
+    let target = merged[3].id;
+    merged.push(maker.op("ana", 0, OpBody::Undo { target }));
+    folder.update(&merged).expect("folds");
+    let fresh = Folder::fold(ctx(ReplayMode::Recompute), &merged).expect("folds");
+    assert_eq!(mesh_hash(&fresh), mesh_hash(&folder));
+    assert_eq!(folder.scene().strips.len(), merged.len() - 2);
+}
+
+#[test]
+fn deletes_and_deforms_check_the_strips_they_name() {
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    two_style_session(&mut folder, &mut maker);
+    let (engine, _) = engine();
+    let r = engine.head.frame().radius;
+    let crown = engine.head.frame().center + Vec3::new(0.0, r, 0.0);
+    let roots_before: Vec<(StripId, Vec3)> = folder
+        .scene()
+        .strips
+        .iter()
+        .map(|(id, s)| (*id, s.points[0]))
+        .collect();
+    let body = make::deform(
+        &folder,
+        Selection::Near {
+            near: crown,
+            radius: 0.4 * r,
+        },
+        Vec3::new(0.0, 0.0, -0.3 * r),
+        true,
+    )
+    .expect("deform");
+    let OpBody::Deform {
+        strips: selected, ..
+    } = &body
+    else {
+        panic!("deform")
+    };
+    let selected = selected.clone();
+    let tip_before = folder.scene().strips[&selected[0]].points[29];
+    act(&mut folder, &mut maker, "ana", body);
+    let scene = folder.scene();
+    for (id, root) in &roots_before {
+        assert_eq!(scene.strips[id].points[0], *root, "roots stay fixed");
+    }
+    assert!(scene.strips[&selected[0]].points[29].distance(tip_before) > 0.1 * r);
+    // Delete what was deformed; a later deform of it skips it, a made-up id is an error.
+    let body = make::delete(
+        &folder,
+        Selection::Near {
+            near: crown,
+            radius: 0.4 * r,
+        },
+    )
+    .expect("delete");
+    act(&mut folder, &mut maker, "ana", body);
+    assert!(!folder.scene().strips.contains_key(&selected[0]));
+    let stale = maker.op(
+        "ana",
+        0,
+        OpBody::Deform {
+            strips: vec![selected[0]],
+            offset: Vec3::X,
+            propagate: false,
+        },
+    );
+    let mut ops: Vec<Op> = folder.ops().iter().map(|o| (**o).clone()).collect();
+    ops.push(stale);
+    folder.update(&ops).expect("a gone strip is skipped");
+    assert_eq!(folder.scene().skipped_refs, 1);
+    let mut made_up = selected[0];
+    made_up.index = 1_000_000;
+    ops.push(maker.op(
+        "ana",
+        0,
+        OpBody::Delete {
+            strips: vec![made_up],
+        },
+    ));
+    let err = folder.update(&ops).expect_err("unknown strip");
+    assert!(err.to_string().contains("no earlier op created"), "{err}");
+}
+
+#[test]
+fn partial_accept_keeps_only_the_selection() {
+    let (_, db) = world();
+    let mut folder = Folder::new(ctx(ReplayMode::Recompute));
+    let mut maker = OpMaker::new(ActorId::for_name("ana"));
+    for p in strokes_of(db, "scalp-medium-left", 4, 4) {
+        act(&mut folder, &mut maker, "ana", guide(p));
+    }
+    let (engine, _) = engine();
+    let r = engine.head.frame().radius;
+    let center = engine.head.frame().center + Vec3::new(0.5 * r, 0.6 * r, 0.0);
+    let select = Selection::Near {
+        near: center,
+        radius: 0.5 * r,
+    };
+    let far = Selection::Near {
+        near: center + Vec3::new(0.0, 50.0 * r, 0.0),
+        radius: 0.1,
+    };
+    let err = make::accept(&folder, &NearestStripBaseline, far).expect_err("empty selection");
+    assert!(err.to_string().contains("picks no strip"), "{err}");
+    let body = make::accept(&folder, &NearestStripBaseline, select).expect("accept");
+    act(&mut folder, &mut maker, "ana", body);
+    assert!(
+        make::accept(&folder, &NearestStripBaseline, select).is_err(),
+        "guides consumed"
+    );
+    let scene = folder.scene();
+    assert!(!scene.strips.is_empty());
+    for s in scene.strips.values() {
+        assert!(s.points[0].distance(center) <= 0.5 * r + 1e-3 * r);
+    }
+    let all = db.style("scalp-medium-left").expect("style").n_strips();
+    assert!(
+        scene.strips.len() < all / 2,
+        "{} of {all}",
+        scene.strips.len()
+    );
+}
