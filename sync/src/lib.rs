@@ -1,5 +1,374 @@
 //! # hairbrush-sync
 //!
-//! Home of the session document (automerge), its sans-I/O sync state machine, and the WebSocket relay
-//! and client (tokio, tokio-tungstenite). Nothing is implemented here yet; the sessions and live
-//! collaboration issues fill this crate, and until then it exposes no API.
+//! The session as an automerge document, and automerge's sync protocol wrapped as a pure state
+//! machine (no sockets: bytes in, bytes out). The WebSocket relay and client of the collaboration
+//! issue are thin shells around [`SyncPeer`].
+//!
+//! ## The document
+//!
+//! The root map holds `schema` (the op schema version) and `ops`, a list whose elements are encoded
+//! ops ([`hairbrush_core::session::Op::encode`]): append-only, one element per op. Every replica
+//! of a session starts from the same genesis change (made by a fixed actor at time 0 from the
+//! session id), so replicas that never met still share one `ops` list, and merging any two gives
+//! the same list order on both. The decoded ops are kept beside the document and updated
+//! incrementally from automerge's patches: appending or receiving changes decodes only new ops.
+
+use automerge::sync::{self, SyncDoc};
+use automerge::transaction::CommitOptions;
+use automerge::transaction::Transactable;
+use automerge::{AutoCommit, ObjId, ObjType, PatchAction, ROOT, ReadDoc, ScalarValue, Value};
+use hairbrush_core::CoreError;
+use hairbrush_core::session::{ActorId, Op, SCHEMA_VERSION};
+use thiserror::Error;
+
+/// What can go wrong with a session document.
+#[derive(Debug, Error)]
+pub enum SyncError {
+    /// Automerge refused bytes or an operation.
+    #[error("automerge: {0}")]
+    Automerge(String),
+    /// The document is not a HairBrush session (or was modified outside the op log).
+    #[error("not a HairBrush session document: {0}")]
+    NotASession(String),
+    /// An op in the document could not be decoded.
+    #[error("op {index} of the log: {source}")]
+    Op {
+        /// Its index in the list.
+        index: usize,
+        /// Why.
+        source: CoreError,
+    },
+}
+
+impl From<automerge::AutomergeError> for SyncError {
+    fn from(e: automerge::AutomergeError) -> Self {
+        SyncError::Automerge(e.to_string())
+    }
+}
+
+/// Result type of this crate.
+pub type Result<T, E = SyncError> = std::result::Result<T, E>;
+
+/// Largest document or message accepted, in bytes.
+pub const MAX_DOCUMENT_BYTES: usize = 1 << 30;
+
+fn am_actor(actor: ActorId) -> automerge::ActorId {
+    automerge::ActorId::from(actor.0)
+}
+
+/// One replica's copy of a session.
+#[derive(Debug)]
+pub struct SessionDoc {
+    doc: AutoCommit,
+    ops_obj: ObjId,
+    ops: Vec<Op>,
+}
+
+impl SessionDoc {
+    /// The genesis document of session `session_id`, for the replica `actor`. Byte-identical genesis
+    /// on every replica.
+    pub fn new(session_id: &str, actor: ActorId) -> Result<Self> {
+        let mut doc =
+            AutoCommit::new().with_actor(am_actor(ActorId::for_name(&format!("genesis:{session_id}"))));
+        doc.put(ROOT, "schema", u64::from(SCHEMA_VERSION))?;
+        doc.put(ROOT, "session", session_id)?;
+        let ops_obj = doc.put_object(ROOT, "ops", ObjType::List)?;
+        doc.commit_with(CommitOptions::default().with_time(0));
+        doc.set_actor(am_actor(actor));
+        doc.update_diff_cursor();
+        Ok(Self {
+            doc,
+            ops_obj,
+            ops: Vec::new(),
+        })
+    }
+
+    /// Loads a saved document (or concatenated changes, genesis included) as replica `actor`.
+    pub fn load(bytes: &[u8], actor: ActorId) -> Result<Self> {
+        if bytes.len() > MAX_DOCUMENT_BYTES {
+            return Err(SyncError::NotASession(format!("{} bytes is too large", bytes.len())));
+        }
+        let mut doc = AutoCommit::load(bytes)
+            .map_err(|e| SyncError::Automerge(format!("corrupt session document: {e}")))?;
+        doc.set_actor(am_actor(actor));
+        Self::from_doc(doc)
+    }
+
+    /// Loads a snapshot, then changes saved after it (each as `save_incremental` or change bytes).
+    pub fn load_with_changes<'a>(
+        snapshot: Option<&[u8]>,
+        changes: impl IntoIterator<Item = &'a [u8]>,
+        actor: ActorId,
+    ) -> Result<Self> {
+        let mut doc = match snapshot {
+            Some(bytes) => AutoCommit::load(bytes)
+                .map_err(|e| SyncError::Automerge(format!("corrupt snapshot: {e}")))?,
+            None => AutoCommit::new(),
+        };
+        for (i, change) in changes.into_iter().enumerate() {
+            let parsed = parse_changes(change)
+                .map_err(|e| SyncError::Automerge(format!("stored change {i}: {e}")))?;
+            doc.apply_changes(parsed)?;
+        }
+        doc.set_actor(am_actor(actor));
+        Self::from_doc(doc)
+    }
+
+    fn from_doc(mut doc: AutoCommit) -> Result<Self> {
+        match doc.get(ROOT, "schema")? {
+            Some((Value::Scalar(s), _)) => match s.as_ref() {
+                ScalarValue::Uint(v) if *v == u64::from(SCHEMA_VERSION) => {}
+                ScalarValue::Uint(v) => {
+                    return Err(SyncError::Op {
+                        index: 0,
+                        source: CoreError::Schema {
+                            found: u32::try_from(*v).unwrap_or(u32::MAX),
+                            supported: SCHEMA_VERSION,
+                        },
+                    });
+                }
+                other => {
+                    return Err(SyncError::NotASession(format!("schema is {other}")));
+                }
+            },
+            _ => return Err(SyncError::NotASession("no schema version".into())),
+        }
+        let ops_obj = match doc.get(ROOT, "ops")? {
+            Some((Value::Object(ObjType::List), id)) => id,
+            _ => return Err(SyncError::NotASession("no ops list".into())),
+        };
+        let n = doc.length(&ops_obj);
+        let mut ops = Vec::with_capacity(n);
+        for index in 0..n {
+            ops.push(decode_element(doc.get(&ops_obj, index)?, index)?);
+        }
+        doc.update_diff_cursor();
+        Ok(Self { doc, ops_obj, ops })
+    }
+
+    /// The session id recorded in the genesis change.
+    pub fn session_id(&self) -> Option<String> {
+        match self.doc.get(ROOT, "session") {
+            Ok(Some((Value::Scalar(s), _))) => match s.as_ref() {
+                ScalarValue::Str(s) => Some(s.to_string()),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
+    /// The ops, in list order (the same on every replica that has the same changes).
+    pub fn ops(&self) -> &[Op] {
+        &self.ops
+    }
+
+    /// Appends ops as one automerge change and returns that change's bytes (what storage keeps and
+    /// the relay forwards).
+    pub fn append(&mut self, ops: &[Op]) -> Result<Vec<u8>> {
+        let mut encoded = Vec::with_capacity(ops.len());
+        for (k, op) in ops.iter().enumerate() {
+            op.validate().map_err(|source| SyncError::Op {
+                index: self.ops.len() + k,
+                source,
+            })?;
+            encoded.push(op.encode().map_err(|source| SyncError::Op {
+                index: self.ops.len() + k,
+                source,
+            })?);
+        }
+        let start = self.doc.length(&self.ops_obj);
+        for (k, bytes) in encoded.into_iter().enumerate() {
+            self.doc
+                .insert(&self.ops_obj, start + k, ScalarValue::Bytes(bytes))?;
+        }
+        let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
+        self.doc.commit_with(CommitOptions::default().with_time(time));
+        self.doc.update_diff_cursor();
+        self.ops.extend(ops.iter().cloned());
+        Ok(self.doc.save_incremental())
+    }
+
+    /// Applies changes from elsewhere (`save_incremental` output, change bytes, a whole saved
+    /// document). Only inserts of decodable ops into the list are accepted; anything else is an error
+    /// (the document should then be discarded and reloaded from storage).
+    pub fn apply_changes(&mut self, bytes: &[u8]) -> Result<()> {
+        let changes = parse_changes(bytes)?;
+        self.doc.apply_changes(changes)?;
+        self.absorb_patches()
+    }
+
+    /// Takes the patches since the last look into the decoded op list.
+    fn absorb_patches(&mut self) -> Result<()> {
+        for patch in self.doc.diff_incremental() {
+            if patch.obj != self.ops_obj {
+                return Err(SyncError::NotASession(format!(
+                    "a change modified {:?} outside the op list",
+                    patch.path.last().map(|(_, p)| p)
+                )));
+            }
+            match patch.action {
+                PatchAction::Insert { index, values } => {
+                    let mut decoded = Vec::with_capacity(values.len());
+                    for (k, (value, _, _)) in values.iter().enumerate() {
+                        decoded.push(decode_value(value, index + k)?);
+                    }
+                    if index > self.ops.len() {
+                        return Err(SyncError::NotASession(format!(
+                            "insert at {index} past the end ({})",
+                            self.ops.len()
+                        )));
+                    }
+                    self.ops.splice(index..index, decoded);
+                }
+                other => {
+                    return Err(SyncError::NotASession(format!(
+                        "the op list is append-only, but a change did {other}"
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The whole document, compacted.
+    pub fn save(&mut self) -> Vec<u8> {
+        self.doc.save()
+    }
+
+    /// Current heads.
+    pub fn heads(&mut self) -> Vec<automerge::ChangeHash> {
+        self.doc.get_heads()
+    }
+
+    /// Changes this replica has that a peer at `heads` lacks, as change bytes.
+    pub fn changes_since(&mut self, heads: &[automerge::ChangeHash]) -> Vec<Vec<u8>> {
+        self.doc
+            .get_changes(heads)
+            .into_iter()
+            .map(|mut c| c.bytes().into_owned())
+            .collect()
+    }
+
+    /// Every change, genesis first (causal order): what storage keeps for this session.
+    pub fn all_changes(&mut self) -> Vec<Vec<u8>> {
+        self.changes_since(&[])
+    }
+
+    /// Merges another replica's document into this one.
+    pub fn merge(&mut self, other: &mut SessionDoc) -> Result<()> {
+        self.doc.merge(&mut other.doc)?;
+        self.absorb_patches()
+    }
+}
+
+/// Splits bytes into automerge change chunks (magic, checksum, type, LEB128 length, body) and parses
+/// each strictly: automerge's own incremental load silently drops a corrupt tail.
+pub fn parse_changes(bytes: &[u8]) -> Result<Vec<automerge::Change>> {
+    const MAGIC: [u8; 4] = [0x85, 0x6f, 0x4a, 0x83];
+    let corrupt = |at: usize, why: &str| SyncError::Automerge(format!("corrupt change at byte {at}: {why}"));
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        let rest = &bytes[at..];
+        if rest.len() < 9 || rest[..4] != MAGIC {
+            return Err(corrupt(at, "no chunk header"));
+        }
+        if rest[8] == 0 {
+            return Err(corrupt(at, "a whole document where changes were expected"));
+        }
+        let (mut len, mut shift, mut k) = (0u64, 0u32, 9usize);
+        loop {
+            let Some(&b) = rest.get(k) else {
+                return Err(corrupt(at, "truncated length"));
+            };
+            if shift > 56 {
+                return Err(corrupt(at, "length overflows"));
+            }
+            len |= u64::from(b & 0x7f) << shift;
+            shift += 7;
+            k += 1;
+            if b & 0x80 == 0 {
+                break;
+            }
+        }
+        let end = usize::try_from(len)
+            .ok()
+            .and_then(|l| k.checked_add(l))
+            .filter(|&e| e <= rest.len())
+            .ok_or_else(|| corrupt(at, "truncated chunk"))?;
+        let change = automerge::Change::from_bytes(rest[..end].to_vec())
+            .map_err(|e| corrupt(at, &e.to_string()))?;
+        out.push(change);
+        at += end;
+    }
+    Ok(out)
+}
+
+fn decode_element(element: Option<(Value<'_>, ObjId)>, index: usize) -> Result<Op> {
+    match element {
+        Some((value, _)) => decode_value(&value, index),
+        None => Err(SyncError::NotASession(format!("op {index} is missing"))),
+    }
+}
+
+fn decode_value(value: &Value<'_>, index: usize) -> Result<Op> {
+    match value {
+        Value::Scalar(s) => match s.as_ref() {
+            ScalarValue::Bytes(b) => Op::decode(b).map_err(|source| SyncError::Op { index, source }),
+            other => Err(SyncError::NotASession(format!("op {index} is {other}, not bytes"))),
+        },
+        Value::Object(t) => Err(SyncError::NotASession(format!("op {index} is a {t}, not bytes"))),
+    }
+}
+
+/// The sync protocol with one peer, as a pure state machine: `generate` says what to send,
+/// `receive` takes what came. Run both sides until neither has anything to send.
+#[derive(Debug, Default)]
+pub struct SyncPeer {
+    state: sync::State,
+}
+
+impl SyncPeer {
+    /// A peer we know nothing about.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The next message for the peer, if any.
+    pub fn generate(&mut self, doc: &mut SessionDoc) -> Option<Vec<u8>> {
+        doc.doc
+            .sync()
+            .generate_sync_message(&mut self.state)
+            .map(sync::Message::encode)
+    }
+
+    /// Takes a message from the peer into `doc`; returns how many ops arrived.
+    pub fn receive(&mut self, doc: &mut SessionDoc, message: &[u8]) -> Result<usize> {
+        if message.len() > MAX_DOCUMENT_BYTES {
+            return Err(SyncError::Automerge(format!(
+                "sync message of {} bytes is too large",
+                message.len()
+            )));
+        }
+        let message = sync::Message::decode(message)
+            .map_err(|e| SyncError::Automerge(format!("invalid sync message: {e}")))?;
+        let before = doc.ops.len();
+        doc.doc
+            .sync()
+            .receive_sync_message(&mut self.state, message)?;
+        doc.absorb_patches()?;
+        Ok(doc.ops.len() - before)
+    }
+
+    /// Whether the peer is known to have everything we have and we everything it advertised.
+    pub fn in_sync(&self, doc: &mut SessionDoc) -> bool {
+        let ours = doc.heads();
+        self.state.shared_heads == ours
+            && self
+                .state
+                .their_heads
+                .as_ref()
+                .is_some_and(|h| *h == ours)
+    }
+}
+

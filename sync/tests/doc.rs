@@ -1,0 +1,136 @@
+//! The session document: replicas that start apart share one op list, sync to the same order, and
+//! refuse corrupt bytes.
+
+use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
+use hairbrush_core::glam::Vec3;
+use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker, StrokeRole};
+use hairbrush_sync::{SessionDoc, SyncPeer};
+
+fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
+    let x = k as f32 * 0.01;
+    maker.op(
+        user,
+        u64::from(k),
+        OpBody::Stroke {
+            role: StrokeRole::Guide,
+            stroke: Stroke {
+                brush: BrushKind::Free,
+                mirror: false,
+                points: vec![Vec3::new(x, 8.0, 0.5), Vec3::new(x, 7.5, 0.6)],
+                params: BrushParams::default(),
+            },
+        },
+    )
+}
+
+/// Runs the sync protocol both ways until neither side has anything to send.
+fn sync_pair(a: &mut SessionDoc, b: &mut SessionDoc) -> usize {
+    let (mut pa, mut pb) = (SyncPeer::new(), SyncPeer::new());
+    let mut rounds = 0;
+    loop {
+        let mut quiet = true;
+        if let Some(m) = pa.generate(a) {
+            pb.receive(b, &m).expect("b receives");
+            quiet = false;
+        }
+        if let Some(m) = pb.generate(b) {
+            pa.receive(a, &m).expect("a receives");
+            quiet = false;
+        }
+        rounds += 1;
+        if quiet || rounds > 20 {
+            return rounds;
+        }
+    }
+}
+
+#[test]
+fn replicas_that_start_apart_converge_to_one_order() {
+    let (ana, bo) = (ActorId::for_name("ana"), ActorId::for_name("bo"));
+    let mut a = SessionDoc::new("s1", ana).expect("doc");
+    let mut b = SessionDoc::new("s1", bo).expect("doc");
+    let (mut ma, mut mb) = (OpMaker::new(ana), OpMaker::new(bo));
+    for k in 0..5 {
+        a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append");
+        b.append(&[stroke_op(&mut mb, "bo", 100 + k)]).expect("append");
+    }
+    let rounds = sync_pair(&mut a, &mut b);
+    assert!(rounds < 10, "{rounds} rounds");
+    assert_eq!(a.ops().len(), 10);
+    let ids = |d: &SessionDoc| d.ops().iter().map(|o| o.id).collect::<Vec<_>>();
+    assert_eq!(ids(&a), ids(&b));
+    // Each replica's own ops keep their order.
+    let seqs: Vec<u64> = a.ops().iter().filter(|o| o.id.actor == ana).map(|o| o.id.seq).collect();
+    assert_eq!(seqs, vec![1, 2, 3, 4, 5]);
+    // The decoded cache equals a fresh decode of the saved document, on both.
+    for d in [&mut a, &mut b] {
+        let reloaded = SessionDoc::load(&d.save(), ActorId::for_name("x")).expect("loads");
+        assert_eq!(reloaded.ops(), d.ops());
+    }
+    // Merging instead of syncing gives the same order too.
+    let mut c = SessionDoc::new("s1", ActorId::for_name("cy")).expect("doc");
+    let mut mc = OpMaker::new(ActorId::for_name("cy"));
+    c.append(&[stroke_op(&mut mc, "cy", 7)]).expect("append");
+    let mut a2 = SessionDoc::load(&a.save(), ana).expect("loads");
+    a2.merge(&mut c).expect("merges");
+    c.merge(&mut a).expect("merges");
+    assert_eq!(ids(&a2), ids(&c));
+    assert_eq!(c.ops().len(), 11);
+}
+
+#[test]
+fn changes_replay_into_the_same_document() {
+    let ana = ActorId::for_name("ana");
+    let mut a = SessionDoc::new("s2", ana).expect("doc");
+    let mut ma = OpMaker::new(ana);
+    let mut changes = a.all_changes();
+    for k in 0..20 {
+        changes.push(a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append"));
+    }
+    let snapshot = {
+        let mut at10 = SessionDoc::load_with_changes(
+            None,
+            changes[..11].iter().map(Vec::as_slice),
+            ana,
+        )
+        .expect("loads");
+        assert_eq!(at10.ops().len(), 10);
+        at10.save()
+    };
+    let loaded = SessionDoc::load_with_changes(
+        Some(&snapshot),
+        changes[11..].iter().map(Vec::as_slice),
+        ActorId::for_name("r"),
+    )
+    .expect("loads");
+    assert_eq!(loaded.ops(), a.ops());
+    assert_eq!(loaded.session_id().as_deref(), Some("s2"));
+}
+
+#[test]
+fn corrupt_bytes_are_refused_and_change_nothing() {
+    let ana = ActorId::for_name("ana");
+    let mut a = SessionDoc::new("s3", ana).expect("doc");
+    let mut ma = OpMaker::new(ana);
+    a.append(&[stroke_op(&mut ma, "ana", 1)]).expect("append");
+    let mut saved = a.save();
+    let n = saved.len();
+    saved[n / 2] ^= 0x5a;
+    let err = SessionDoc::load(&saved, ana).expect_err("corrupt");
+    assert!(err.to_string().contains("corrupt"), "{err}");
+    assert!(SessionDoc::load(b"not automerge", ana).is_err());
+    assert!(a.apply_changes(b"\x85\x6f\x4a\x83garbage").is_err());
+    let mut peer = SyncPeer::new();
+    assert!(peer.receive(&mut a, b"\x42garbage").is_err());
+    assert_eq!(a.ops().len(), 1);
+    // An op that does not validate is refused before it enters the document.
+    let mut bad = stroke_op(&mut ma, "ana", 2);
+    if let OpBody::Stroke { stroke, .. } = &mut bad.body {
+        stroke.points[0].x = f32::INFINITY;
+    }
+    assert!(a.append(&[bad]).is_err());
+    assert_eq!(a.ops().len(), 1);
+    // A document that is not a session.
+    let mut other = automerge::AutoCommit::new();
+    assert!(SessionDoc::load(&other.save(), ana).is_err());
+}
