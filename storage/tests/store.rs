@@ -1,0 +1,89 @@
+//! The store: sessions, the change log in order, snapshots, tokens with roles, and clear errors for
+//! unknown sessions and damaged database files.
+
+use hairbrush_storage::{Role, Snapshot, Store, StorageError};
+use std::path::PathBuf;
+
+fn temp_db(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hairbrush-storage-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir.join("hb.sqlite")
+}
+
+#[tokio::test]
+async fn changes_snapshots_and_tokens_round_trip() {
+    let path = temp_db("roundtrip");
+    let store = Store::open(&path).await.expect("opens");
+    assert_eq!(store.schema_version().await.expect("version"), 1);
+    let s = store.create_session("test").await.expect("session");
+    assert_eq!(s.id.len(), 32);
+    let seqs = store
+        .append_changes(&s.id, &[(b"one", 1), (b"two", 2)])
+        .await
+        .expect("append");
+    assert_eq!(seqs, vec![1, 2]);
+    store.append_changes(&s.id, &[(b"three", 3)]).await.expect("append");
+    let info = store.session(&s.id).await.expect("info");
+    assert_eq!((info.n_changes, info.n_ops), (3, 6));
+    let after = store.changes_after(&s.id, 1).await.expect("read");
+    assert_eq!(after.iter().map(|c| c.bytes.as_slice()).collect::<Vec<_>>(), [&b"two"[..], b"three"]);
+    store
+        .save_snapshot(&s.id, &Snapshot { upto_seq: 2, n_ops: 3, bytes: b"snap".to_vec() })
+        .await
+        .expect("snapshot");
+    assert_eq!(store.latest_snapshot(&s.id).await.expect("snap").map(|s| s.upto_seq), Some(2));
+
+    let editor = store.issue_token(&s.id, "ana", Role::Editor).await.expect("token");
+    let viewer = store.issue_token(&s.id, "sup", Role::Viewer).await.expect("token");
+    assert_ne!(editor, viewer);
+    let grant = store.check_token(&editor).await.expect("check").expect("valid");
+    assert_eq!((grant.user.as_str(), grant.role), ("ana", Role::Editor));
+    assert!(!store.check_token(&viewer).await.expect("check").expect("valid").role.can_write());
+    store.revoke_token(&editor).await.expect("revoke");
+    assert!(store.check_token(&editor).await.expect("check").is_none());
+    assert!(store.revoke_token(&editor).await.is_err(), "revoked twice");
+    assert!(store.check_token("hb_made_up").await.expect("check").is_none());
+    store.close().await;
+
+    // Reopening keeps everything; tokens are stored hashed only.
+    let store = Store::open(&path).await.expect("reopens");
+    assert_eq!(store.changes_after(&s.id, 0).await.expect("read").len(), 3);
+    store.close().await;
+    let raw = std::fs::read(&path).expect("db bytes");
+    let needle = viewer.as_bytes();
+    assert!(!raw.windows(needle.len()).any(|w| w == needle), "a token in clear");
+}
+
+#[tokio::test]
+async fn unknown_sessions_and_bad_arguments_are_errors() {
+    let store = Store::open(&temp_db("unknown")).await.expect("opens");
+    assert!(matches!(
+        store.append_changes("nope", &[(b"x", 1)]).await,
+        Err(StorageError::NotFound { what: "session", .. })
+    ));
+    assert!(store.issue_token("nope", "ana", Role::Owner).await.is_err());
+    assert!(store.create_session("").await.is_err());
+    assert!(Role::parse("admin").is_err());
+}
+
+#[tokio::test]
+async fn a_damaged_database_file_is_a_clear_error() {
+    let path = temp_db("damaged");
+    let store = Store::open(&path).await.expect("opens");
+    let s = store.create_session("x").await.expect("session");
+    let big = vec![7u8; 200_000];
+    for _ in 0..5 {
+        store.append_changes(&s.id, &[(&big, 1)]).await.expect("append");
+    }
+    store.close().await;
+    // Truncate the file to half (no WAL left after a clean close).
+    let bytes = std::fs::read(&path).expect("read");
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("truncate");
+    let err = Store::open(&path).await.expect_err("truncated");
+    assert!(err.to_string().contains("hb.sqlite"), "{err}");
+    // Garbage in place of a database.
+    std::fs::write(&path, b"this is not a database, just some bytes ...................................................").expect("write");
+    let err = Store::open(&path).await.expect_err("garbage");
+    assert!(err.to_string().contains("hb.sqlite"), "{err}");
+}
