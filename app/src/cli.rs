@@ -62,6 +62,14 @@ pub enum Command {
         #[arg(long, default_value = "network", value_parser = ["network", "baseline"])]
         classifier: String,
     },
+    /// Event-sourced sessions stored in SQLite.
+    Session {
+        /// What to do.
+        #[command(subcommand)]
+        action: crate::session_cmd::SessionAction,
+    },
+    /// Replay a stored session's log into meshes.
+    Replay(crate::session_cmd::ReplayArgs),
     /// Benchmarks.
     Bench {
         /// What to measure.
@@ -97,6 +105,10 @@ pub enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Folding a generated N-op session log from scratch.
+    Replay(crate::session_cmd::BenchReplayArgs),
+    /// Durable appends and snapshot loads of a generated session.
+    Store(crate::session_cmd::BenchStoreArgs),
 }
 
 /// Database commands.
@@ -176,6 +188,8 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
         Command::Eval(args) => crate::models_cmd::run_eval(&args),
         Command::Render(args) => crate::render_cmd::run(&args),
         Command::Demo { out, seed } => demo(&out, seed),
+        Command::Session { action } => crate::session_cmd::run(&action),
+        Command::Replay(args) => crate::session_cmd::replay(&args),
         Command::Suggest {
             guides,
             style,
@@ -221,6 +235,8 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
                 }
                 Ok(())
             }
+            BenchWhat::Replay(args) => crate::session_cmd::bench_replay(&args),
+            BenchWhat::Store(args) => crate::session_cmd::bench_store(&args),
         },
     }
 }

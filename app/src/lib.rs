@@ -11,4 +11,5 @@ pub mod import;
 pub mod models_cmd;
 pub mod render;
 pub mod render_cmd;
+pub mod session_cmd;
 pub mod suggest;

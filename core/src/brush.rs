@@ -296,8 +296,9 @@ pub fn deform_strip(head: &Head, strip: &mut Strip, offset: Vec3) {
     let clearance = 0.01 * radius;
     let mut axis: Axis = strip.points;
     for (k, p) in axis.iter_mut().enumerate().skip(1) {
-        *p = head.push_out_fast(*p + offset * root_fixed_weight(k), clearance);
+        *p += offset * root_fixed_weight(k);
     }
+    head.resolve_axis_collision(&mut axis, clearance);
     let normal = strip.frames[0].n;
     let widths = strip.widths;
     let curvature = strip.curvature;

@@ -49,6 +49,7 @@ fn strokes_of(db: &Database, style_id: &str, model: usize, n: usize) -> Vec<Vec<
 
 fn guide(points: Vec<Vec3>) -> OpBody {
     make::stroke(
+        world().0,
         StrokeRole::Guide,
         Stroke {
             brush: BrushKind::Free,
@@ -242,6 +243,7 @@ fn undo_and_redo_are_per_user_and_selective() {
     // Bo draws a manual strip; Ana's undo still targets Ana's accept.
     let manual = strokes_of(db, "scalp-long-middle", 0, 1).remove(0);
     let body = make::stroke(
+        world().0,
         StrokeRole::Manual,
         Stroke {
             brush: BrushKind::Free,
@@ -299,6 +301,7 @@ fn appending_applies_only_the_new_op_and_merges_refold_from_a_checkpoint() {
     let mut maker = OpMaker::new(ActorId::for_name("ana"));
     let manual = |p: &Vec<Vec3>| {
         make::stroke(
+            world().0,
             StrokeRole::Manual,
             Stroke {
                 brush: BrushKind::Free,

@@ -326,6 +326,40 @@ impl Store {
         })
     }
 
+    /// Creates a session with a given id (importing a document); an error when it exists.
+    pub async fn create_session_with_id(&self, id: &str, name: &str) -> Result<SessionInfo> {
+        if id.is_empty()
+            || id.len() > 128
+            || !id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-')
+        {
+            return Err(StorageError::Invalid {
+                what: "session id",
+                why: format!("{id:?} is not 1 to 128 letters, digits or dashes"),
+            });
+        }
+        if self.session(id).await.is_ok() {
+            return Err(StorageError::Invalid {
+                what: "session id",
+                why: format!("session {id} already exists in this database"),
+            });
+        }
+        let created_ms = now_ms();
+        sqlx::query("INSERT INTO sessions (id, name, created_ms) VALUES (?, ?, ?)")
+            .bind(id)
+            .bind(name)
+            .bind(created_ms)
+            .execute(&self.pool)
+            .await
+            .map_err(self.db_error("create session"))?;
+        Ok(SessionInfo {
+            id: id.to_string(),
+            name: name.to_string(),
+            created_ms,
+            n_changes: 0,
+            n_ops: 0,
+        })
+    }
+
     /// A session's row, with its change and op counts.
     pub async fn session(&self, id: &str) -> Result<SessionInfo> {
         let row = sqlx::query(
@@ -369,7 +403,11 @@ impl Store {
 
     /// Appends changes `(bytes, n_ops)` to a session's log in one transaction; returns their
     /// sequence numbers once the transaction is durable.
-    pub async fn append_changes(&self, session: &str, changes: &[(&[u8], i64)]) -> Result<Vec<i64>> {
+    pub async fn append_changes(
+        &self,
+        session: &str,
+        changes: &[(&[u8], i64)],
+    ) -> Result<Vec<i64>> {
         if let Some((b, _)) = changes.iter().find(|(b, _)| b.len() > MAX_CHANGE_BYTES) {
             return Err(StorageError::Invalid {
                 what: "change",
@@ -526,14 +564,13 @@ impl Store {
 
     /// Revokes a token; an error when it is unknown.
     pub async fn revoke_token(&self, token: &str) -> Result<()> {
-        let done = sqlx::query(
-            "UPDATE tokens SET revoked_ms = ? WHERE hash = ? AND revoked_ms IS NULL",
-        )
-        .bind(now_ms())
-        .bind(hash_token(token))
-        .execute(&self.pool)
-        .await
-        .map_err(self.db_error("revoke token"))?;
+        let done =
+            sqlx::query("UPDATE tokens SET revoked_ms = ? WHERE hash = ? AND revoked_ms IS NULL")
+                .bind(now_ms())
+                .bind(hash_token(token))
+                .execute(&self.pool)
+                .await
+                .map_err(self.db_error("revoke token"))?;
         if done.rows_affected() == 0 {
             return Err(StorageError::NotFound {
                 what: "token (or already revoked)",

@@ -1,7 +1,7 @@
 //! The store: sessions, the change log in order, snapshots, tokens with roles, and clear errors for
 //! unknown sessions and damaged database files.
 
-use hairbrush_storage::{Role, Snapshot, Store, StorageError};
+use hairbrush_storage::{Role, Snapshot, StorageError, Store};
 use std::path::PathBuf;
 
 fn temp_db(name: &str) -> PathBuf {
@@ -23,27 +23,71 @@ async fn changes_snapshots_and_tokens_round_trip() {
         .await
         .expect("append");
     assert_eq!(seqs, vec![1, 2]);
-    store.append_changes(&s.id, &[(b"three", 3)]).await.expect("append");
+    store
+        .append_changes(&s.id, &[(b"three", 3)])
+        .await
+        .expect("append");
     let info = store.session(&s.id).await.expect("info");
     assert_eq!((info.n_changes, info.n_ops), (3, 6));
     let after = store.changes_after(&s.id, 1).await.expect("read");
-    assert_eq!(after.iter().map(|c| c.bytes.as_slice()).collect::<Vec<_>>(), [&b"two"[..], b"three"]);
+    assert_eq!(
+        after.iter().map(|c| c.bytes.as_slice()).collect::<Vec<_>>(),
+        [&b"two"[..], b"three"]
+    );
     store
-        .save_snapshot(&s.id, &Snapshot { upto_seq: 2, n_ops: 3, bytes: b"snap".to_vec() })
+        .save_snapshot(
+            &s.id,
+            &Snapshot {
+                upto_seq: 2,
+                n_ops: 3,
+                bytes: b"snap".to_vec(),
+            },
+        )
         .await
         .expect("snapshot");
-    assert_eq!(store.latest_snapshot(&s.id).await.expect("snap").map(|s| s.upto_seq), Some(2));
+    assert_eq!(
+        store
+            .latest_snapshot(&s.id)
+            .await
+            .expect("snap")
+            .map(|s| s.upto_seq),
+        Some(2)
+    );
 
-    let editor = store.issue_token(&s.id, "ana", Role::Editor).await.expect("token");
-    let viewer = store.issue_token(&s.id, "sup", Role::Viewer).await.expect("token");
+    let editor = store
+        .issue_token(&s.id, "ana", Role::Editor)
+        .await
+        .expect("token");
+    let viewer = store
+        .issue_token(&s.id, "sup", Role::Viewer)
+        .await
+        .expect("token");
     assert_ne!(editor, viewer);
-    let grant = store.check_token(&editor).await.expect("check").expect("valid");
+    let grant = store
+        .check_token(&editor)
+        .await
+        .expect("check")
+        .expect("valid");
     assert_eq!((grant.user.as_str(), grant.role), ("ana", Role::Editor));
-    assert!(!store.check_token(&viewer).await.expect("check").expect("valid").role.can_write());
+    assert!(
+        !store
+            .check_token(&viewer)
+            .await
+            .expect("check")
+            .expect("valid")
+            .role
+            .can_write()
+    );
     store.revoke_token(&editor).await.expect("revoke");
     assert!(store.check_token(&editor).await.expect("check").is_none());
     assert!(store.revoke_token(&editor).await.is_err(), "revoked twice");
-    assert!(store.check_token("hb_made_up").await.expect("check").is_none());
+    assert!(
+        store
+            .check_token("hb_made_up")
+            .await
+            .expect("check")
+            .is_none()
+    );
     store.close().await;
 
     // Reopening keeps everything; tokens are stored hashed only.
@@ -52,7 +96,10 @@ async fn changes_snapshots_and_tokens_round_trip() {
     store.close().await;
     let raw = std::fs::read(&path).expect("db bytes");
     let needle = viewer.as_bytes();
-    assert!(!raw.windows(needle.len()).any(|w| w == needle), "a token in clear");
+    assert!(
+        !raw.windows(needle.len()).any(|w| w == needle),
+        "a token in clear"
+    );
 }
 
 #[tokio::test]
@@ -60,7 +107,10 @@ async fn unknown_sessions_and_bad_arguments_are_errors() {
     let store = Store::open(&temp_db("unknown")).await.expect("opens");
     assert!(matches!(
         store.append_changes("nope", &[(b"x", 1)]).await,
-        Err(StorageError::NotFound { what: "session", .. })
+        Err(StorageError::NotFound {
+            what: "session",
+            ..
+        })
     ));
     assert!(store.issue_token("nope", "ana", Role::Owner).await.is_err());
     assert!(store.create_session("").await.is_err());
@@ -74,7 +124,10 @@ async fn a_damaged_database_file_is_a_clear_error() {
     let s = store.create_session("x").await.expect("session");
     let big = vec![7u8; 200_000];
     for _ in 0..5 {
-        store.append_changes(&s.id, &[(&big, 1)]).await.expect("append");
+        store
+            .append_changes(&s.id, &[(&big, 1)])
+            .await
+            .expect("append");
     }
     store.close().await;
     // Truncate the file to half (no WAL left after a clean close).

@@ -68,8 +68,9 @@ impl SessionDoc {
     /// The genesis document of session `session_id`, for the replica `actor`. Byte-identical genesis
     /// on every replica.
     pub fn new(session_id: &str, actor: ActorId) -> Result<Self> {
-        let mut doc =
-            AutoCommit::new().with_actor(am_actor(ActorId::for_name(&format!("genesis:{session_id}"))));
+        let mut doc = AutoCommit::new().with_actor(am_actor(ActorId::for_name(&format!(
+            "genesis:{session_id}"
+        ))));
         doc.put(ROOT, "schema", u64::from(SCHEMA_VERSION))?;
         doc.put(ROOT, "session", session_id)?;
         let ops_obj = doc.put_object(ROOT, "ops", ObjType::List)?;
@@ -86,7 +87,10 @@ impl SessionDoc {
     /// Loads a saved document (or concatenated changes, genesis included) as replica `actor`.
     pub fn load(bytes: &[u8], actor: ActorId) -> Result<Self> {
         if bytes.len() > MAX_DOCUMENT_BYTES {
-            return Err(SyncError::NotASession(format!("{} bytes is too large", bytes.len())));
+            return Err(SyncError::NotASession(format!(
+                "{} bytes is too large",
+                bytes.len()
+            )));
         }
         let mut doc = AutoCommit::load(bytes)
             .map_err(|e| SyncError::Automerge(format!("corrupt session document: {e}")))?;
@@ -105,11 +109,15 @@ impl SessionDoc {
                 .map_err(|e| SyncError::Automerge(format!("corrupt snapshot: {e}")))?,
             None => AutoCommit::new(),
         };
+        let mut parsed = Vec::new();
         for (i, change) in changes.into_iter().enumerate() {
-            let parsed = parse_changes(change)
-                .map_err(|e| SyncError::Automerge(format!("stored change {i}: {e}")))?;
-            doc.apply_changes(parsed)?;
+            parsed.extend(
+                parse_changes(change)
+                    .map_err(|e| SyncError::Automerge(format!("stored change {i}: {e}")))?,
+            );
         }
+        // One call: automerge sorts out causal order once instead of once per change.
+        doc.apply_changes(parsed)?;
         doc.set_actor(am_actor(actor));
         Self::from_doc(doc)
     }
@@ -182,7 +190,8 @@ impl SessionDoc {
                 .insert(&self.ops_obj, start + k, ScalarValue::Bytes(bytes))?;
         }
         let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
-        self.doc.commit_with(CommitOptions::default().with_time(time));
+        self.doc
+            .commit_with(CommitOptions::default().with_time(time));
         self.doc.update_diff_cursor();
         self.ops.extend(ops.iter().cloned());
         Ok(self.doc.save_incremental())
@@ -265,7 +274,8 @@ impl SessionDoc {
 /// each strictly: automerge's own incremental load silently drops a corrupt tail.
 pub fn parse_changes(bytes: &[u8]) -> Result<Vec<automerge::Change>> {
     const MAGIC: [u8; 4] = [0x85, 0x6f, 0x4a, 0x83];
-    let corrupt = |at: usize, why: &str| SyncError::Automerge(format!("corrupt change at byte {at}: {why}"));
+    let corrupt =
+        |at: usize, why: &str| SyncError::Automerge(format!("corrupt change at byte {at}: {why}"));
     let mut out = Vec::new();
     let mut at = 0;
     while at < bytes.len() {
@@ -314,10 +324,16 @@ fn decode_element(element: Option<(Value<'_>, ObjId)>, index: usize) -> Result<O
 fn decode_value(value: &Value<'_>, index: usize) -> Result<Op> {
     match value {
         Value::Scalar(s) => match s.as_ref() {
-            ScalarValue::Bytes(b) => Op::decode(b).map_err(|source| SyncError::Op { index, source }),
-            other => Err(SyncError::NotASession(format!("op {index} is {other}, not bytes"))),
+            ScalarValue::Bytes(b) => {
+                Op::decode(b).map_err(|source| SyncError::Op { index, source })
+            }
+            other => Err(SyncError::NotASession(format!(
+                "op {index} is {other}, not bytes"
+            ))),
         },
-        Value::Object(t) => Err(SyncError::NotASession(format!("op {index} is a {t}, not bytes"))),
+        Value::Object(t) => Err(SyncError::NotASession(format!(
+            "op {index} is a {t}, not bytes"
+        ))),
     }
 }
 
@@ -364,11 +380,6 @@ impl SyncPeer {
     pub fn in_sync(&self, doc: &mut SessionDoc) -> bool {
         let ours = doc.heads();
         self.state.shared_heads == ours
-            && self
-                .state
-                .their_heads
-                .as_ref()
-                .is_some_and(|h| *h == ours)
+            && self.state.their_heads.as_ref().is_some_and(|h| *h == ours)
     }
 }
-

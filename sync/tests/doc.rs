@@ -52,7 +52,8 @@ fn replicas_that_start_apart_converge_to_one_order() {
     let (mut ma, mut mb) = (OpMaker::new(ana), OpMaker::new(bo));
     for k in 0..5 {
         a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append");
-        b.append(&[stroke_op(&mut mb, "bo", 100 + k)]).expect("append");
+        b.append(&[stroke_op(&mut mb, "bo", 100 + k)])
+            .expect("append");
     }
     let rounds = sync_pair(&mut a, &mut b);
     assert!(rounds < 10, "{rounds} rounds");
@@ -60,7 +61,12 @@ fn replicas_that_start_apart_converge_to_one_order() {
     let ids = |d: &SessionDoc| d.ops().iter().map(|o| o.id).collect::<Vec<_>>();
     assert_eq!(ids(&a), ids(&b));
     // Each replica's own ops keep their order.
-    let seqs: Vec<u64> = a.ops().iter().filter(|o| o.id.actor == ana).map(|o| o.id.seq).collect();
+    let seqs: Vec<u64> = a
+        .ops()
+        .iter()
+        .filter(|o| o.id.actor == ana)
+        .map(|o| o.id.seq)
+        .collect();
     assert_eq!(seqs, vec![1, 2, 3, 4, 5]);
     // The decoded cache equals a fresh decode of the saved document, on both.
     for d in [&mut a, &mut b] {
@@ -88,12 +94,9 @@ fn changes_replay_into_the_same_document() {
         changes.push(a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append"));
     }
     let snapshot = {
-        let mut at10 = SessionDoc::load_with_changes(
-            None,
-            changes[..11].iter().map(Vec::as_slice),
-            ana,
-        )
-        .expect("loads");
+        let mut at10 =
+            SessionDoc::load_with_changes(None, changes[..11].iter().map(Vec::as_slice), ana)
+                .expect("loads");
         assert_eq!(at10.ops().len(), 10);
         at10.save()
     };

@@ -30,7 +30,11 @@ use std::sync::Arc;
 pub const CHECKPOINT_EVERY: usize = 128;
 
 /// σ of the falloff of a propagated manual deformation, relative to the cranium radius.
-pub const DEFORM_SIGMA_RELATIVE: f32 = 0.35;
+pub const DEFORM_SIGMA_RELATIVE: f32 = 0.2;
+
+/// Propagation weights below this leave a strip untouched (at σ = 0.2 radii: strips whose root is
+/// more than 0.74 radii from every selected root).
+pub const DEFORM_MIN_WEIGHT: f32 = 1e-3;
 
 /// How accepts are replayed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -264,6 +268,13 @@ impl<'a> Folder<'a> {
         self.refold_from(dirty, n)
     }
 
+    /// Appends one op (the common case: a local action, or a change that arrived in order).
+    pub fn push(&mut self, op: Op) -> Result<()> {
+        let toggled = self.push_meta(Arc::new(op))?;
+        let n = self.ops.len();
+        self.refold_from(toggled.unwrap_or(n - 1).min(self.scene_at), n)
+    }
+
     /// Drops ops at and after `len` from the bookkeeping.
     fn truncate_meta(&mut self, len: usize) {
         for op in self.ops.drain(len..) {
@@ -455,7 +466,7 @@ impl<'a> Folder<'a> {
                     } else {
                         continue;
                     };
-                    if weight < 1e-4 {
+                    if weight < DEFORM_MIN_WEIGHT {
                         continue;
                     }
                     deform_strip(head, Arc::make_mut(strip), offset * weight);

@@ -100,9 +100,12 @@ impl OpMaker {
     }
 }
 
-/// A stroke body, validated.
-pub fn stroke(role: StrokeRole, stroke: Stroke) -> Result<OpBody> {
+/// A stroke body, validated: the points, and that the brush makes usable strips of them on `head`
+/// (an attach stroke far from the scalp, say, collapses and is refused here, before it enters the
+/// log).
+pub fn stroke(head: &crate::head::Head, role: StrokeRole, stroke: Stroke) -> Result<OpBody> {
     crate::strip::validate_polyline(&stroke.points)?;
+    crate::brush::stroke_strips(head, &stroke)?;
     Ok(OpBody::Stroke { role, stroke })
 }
 

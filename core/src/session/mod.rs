@@ -9,6 +9,7 @@ pub mod fold;
 pub mod geometry;
 pub mod make;
 pub mod op;
+pub mod random;
 pub mod script;
 
 pub use fold::{FoldContext, Folder, ReplayMode, Scene};

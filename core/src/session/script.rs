@@ -136,6 +136,7 @@ impl Action {
                 points,
                 params,
             } => make::stroke(
+                folder.context().engine.head,
                 *role,
                 Stroke {
                     brush: *brush,
