@@ -391,11 +391,78 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
     )?;
     println!("scalp-medium-middle (obj)        -> {}", files[0].display());
     demo_suggestion_and_pictures(&world, out)?;
+    demo_session(&world, out)?;
     println!(
         "demo finished in {:.2} s; open the .glb files in any glTF viewer",
         t0.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// The demo's session: a bundled script (two users: guides, an accept, a second style merged, a
+/// deform with propagation, undo/redo, a mirrored spin stroke) stored in SQLite, replayed from
+/// storage, exported as .glb and as its automerge log, and rendered where rendering works.
+fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
+    use crate::session_cmd::{create_session, load_session, play_script, system_actor};
+    use hairbrush_core::session::{FoldContext, Folder, ReplayMode, Script};
+    use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
+    let db_path = out.join("demo.sqlite");
+    for suffix in ["", "-wal", "-shm"] {
+        let p = out.join(format!("demo.sqlite{suffix}"));
+        if p.exists() {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    let network = crate::models_cmd::load_net(None)?.0;
+    let script = Script::from_json(include_bytes!("../docs/sessions/demo.json"))?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let store = hairbrush_storage::Store::open(&db_path).await?;
+        let id = create_session(&store, world, &network.name(), "demo").await?;
+        let played = play_script(&store, world, &id, &script, &network).await?;
+        let mut loaded = load_session(&store, &id, system_actor()).await?;
+        let log = out.join("demo-session.automerge");
+        std::fs::write(&log, loaded.doc.save())
+            .with_context(|| format!("writing {}", log.display()))?;
+        let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+        let digest = world.db.digest_hex();
+        let t0 = Instant::now();
+        let folder = Folder::fold(
+            FoldContext {
+                engine: &engine,
+                database: &digest,
+                mode: ReplayMode::Recompute,
+            },
+            loaded.doc.ops(),
+        )?;
+        let replay_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let hash = folder.scene().mesh(engine.config.n_cross)?.digest_hex();
+        if played["mesh_hash"] != serde_json::json!(hash) {
+            anyhow::bail!("the replayed session differs from the played one");
+        }
+        let export = hairbrush_core::mesh::mesh_strips(
+            folder.scene().strips.values().map(|s| &**s),
+            crate::export::EXPORT_CROSS_VERTICES,
+        )?;
+        write_meshes(&out.join("demo-session.glb"), &export, Some(world.head.mesh()))?;
+        println!(
+            "session {id}: {} ops by 2 users stored in {}, replayed from storage in {replay_ms:.1} ms \
+             to {} strips (mesh {}, classifier {}) -> demo-session.glb, demo-session.automerge",
+            loaded.doc.ops().len(),
+            db_path.display(),
+            folder.scene().strips.len(),
+            &hash[..16],
+            network.name()
+        );
+        match crate::session_cmd::render_scene(world, folder.scene(), &out.join("demo-session.png")) {
+            Ok(()) => println!("rendered {}", out.join("demo-session.png").display()),
+            Err(e) => println!("session picture skipped: {e:#}"),
+        }
+        store.close().await;
+        Ok(())
+    })
 }
 
 /// The demo's second half: a suggestion for drawn guides, and pictures where rendering works.

@@ -311,6 +311,19 @@ async fn session_new(db: &Path, name: &str) -> Result<()> {
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
     let network = crate::models_cmd::load_net(None)?.0;
     let store = Store::open(db).await?;
+    let id = create_session(&store, &world, &network.name(), name).await?;
+    println!("created session {:?} in {}", name, db.display());
+    println!("{id}");
+    Ok(())
+}
+
+/// Creates a stored session: its genesis change, then the head and model it uses.
+pub async fn create_session(
+    store: &Store,
+    world: &World,
+    classifier_name: &str,
+    name: &str,
+) -> Result<String> {
     let info = store.create_session(name).await?;
     let mut doc = SessionDoc::new(&info.id, system_actor())?;
     let genesis = doc.all_changes();
@@ -329,7 +342,7 @@ async fn session_new(db: &Path, name: &str) -> Result<()> {
             time,
             OpBody::SetModel {
                 database: world.db.digest_hex(),
-                classifier: network.name(),
+                classifier: classifier_name.to_string(),
             },
         ),
     ];
@@ -337,21 +350,33 @@ async fn session_new(db: &Path, name: &str) -> Result<()> {
     let mut batch: Vec<(&[u8], i64)> = genesis.iter().map(|g| (g.as_slice(), 0)).collect();
     batch.push((&change, setup.len() as i64));
     store.append_changes(&info.id, &batch).await?;
-    println!("created session {:?} in {}", name, db.display());
-    println!("{}", info.id);
-    Ok(())
+    Ok(info.id)
 }
 
 async fn run_script(args: &RunScriptArgs) -> Result<()> {
-    let t0 = Instant::now();
     let script = Script::from_json(&read_limited(&args.script)?)
         .with_context(|| format!("parsing {}", args.script.display()))?;
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
     let classifier = classifier(&args.classifier)?;
     let store = Store::open(&args.db).await?;
-    let mut loaded = load_session(&store, &args.session, system_actor()).await?;
+    let summary = play_script(&store, &world, &args.session, &script, classifier.as_ref()).await?;
+    print_json(&summary, args.json)
+}
+
+/// Plays a script into a stored session: each step becomes an op made on the current state, its
+/// change is stored durably (in transactions of [`APPEND_BATCH`]); a failing step stops the script
+/// with the ops before it stored. Returns the run-script summary.
+pub async fn play_script(
+    store: &Store,
+    world: &World,
+    session: &str,
+    script: &Script,
+    classifier: &dyn StyleClassifier,
+) -> Result<serde_json::Value> {
+    let t0 = Instant::now();
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let digest = world.db.digest_hex();
+    let mut loaded = load_session(store, session, system_actor()).await?;
     let ctx = FoldContext {
         engine: &engine,
         database: &digest,
@@ -360,7 +385,7 @@ async fn run_script(args: &RunScriptArgs) -> Result<()> {
     let mut folder = Folder::new(ctx);
     folder
         .update(loaded.doc.ops())
-        .with_context(|| format!("folding stored session {}", args.session))?;
+        .with_context(|| format!("folding stored session {session}"))?;
     let before = loaded.doc.ops().len();
     let mut makers: Vec<(String, OpMaker)> = script
         .users
@@ -375,7 +400,7 @@ async fn run_script(args: &RunScriptArgs) -> Result<()> {
     for (i, step) in script.ops.iter().enumerate() {
         let made = step
             .action
-            .make(&folder, classifier.as_ref(), &step.user)
+            .make(&folder, classifier, &step.user)
             .map_err(anyhow::Error::from)
             .and_then(|body| {
                 let maker = &mut makers
@@ -400,11 +425,11 @@ async fn run_script(args: &RunScriptArgs) -> Result<()> {
         };
         pending.push(loaded.doc.append(std::slice::from_ref(&op))?);
         if pending.len() >= APPEND_BATCH {
-            flush(&store, &args.session, &mut pending, &mut loaded).await?;
+            flush(store, session, &mut pending, &mut loaded).await?;
         }
     }
-    flush(&store, &args.session, &mut pending, &mut loaded).await?;
-    maybe_snapshot(&store, &args.session, &mut loaded).await?;
+    flush(store, session, &mut pending, &mut loaded).await?;
+    maybe_snapshot(store, session, &mut loaded).await?;
     if let Some(e) = failure {
         return Err(e.context(format!(
             "stopped; the {} ops before it are stored",
@@ -420,7 +445,7 @@ async fn run_script(args: &RunScriptArgs) -> Result<()> {
         "mesh_hash": mesh.digest_hex(),
         "ms": t0.elapsed().as_secs_f64() * 1e3,
     });
-    print_json(&summary, args.json)
+    Ok(summary)
 }
 
 fn step_kind(step: &hairbrush_core::session::Step) -> &'static str {
