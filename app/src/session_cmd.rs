@@ -474,6 +474,8 @@ async fn flush(
     if let Some(last) = seqs.last() {
         loaded.last_seq = *last;
     }
+    // Reported only now that the transaction is durable.
+    eprintln!("stored {} ops", loaded.doc.ops().len());
     pending.clear();
     Ok(())
 }
