@@ -64,6 +64,7 @@ fn core_has_no_io_async_or_heavy_dependencies() {
         "png",
         "sha2",
         "bytemuck",
+        "postcard",
     ];
     for dep in dependencies(&manifest("core"), "dependencies") {
         assert!(

@@ -452,7 +452,7 @@ impl<'a> Folder<'a> {
                         None => self.scene.skipped_refs += 1,
                     }
                 }
-                selected.sort_by(|a, b| a.0.cmp(&b.0));
+                selected.sort_by_key(|s| s.0);
                 selected.dedup_by(|a, b| a.0 == b.0);
                 let roots: Vec<Vec3> = selected.iter().map(|s| s.1).collect();
                 let head = self.ctx.engine.head;
