@@ -124,10 +124,8 @@ pub fn mirror_point(head: &Head, p: Vec3) -> Vec3 {
     Vec3::new(2.0 * cx - p.x, p.y, p.z)
 }
 
-/// The strips a stroke makes: one (three for a braid), twice that with mirror.
-pub fn stroke_strips(head: &Head, stroke: &Stroke) -> Result<Vec<Strip>> {
-    validate_polyline(&stroke.points)?;
-    let p = &stroke.params;
+/// Checks brush parameters: finite and within 0..=20.
+pub fn validate_params(p: &BrushParams) -> Result<()> {
     for (name, v) in [
         ("spin_radius", p.spin_radius),
         ("spin_turns", p.spin_turns),
@@ -143,6 +141,25 @@ pub fn stroke_strips(head: &Head, stroke: &Stroke) -> Result<Vec<Strip>> {
             });
         }
     }
+    Ok(())
+}
+
+/// Checks a deformation offset: finite and within 100 head radii.
+pub fn check_offset(head: &Head, offset: Vec3) -> Result<()> {
+    if !offset.is_finite() || offset.length() > 100.0 * head.frame().radius {
+        return Err(CoreError::InvalidParameter {
+            name: "offset",
+            value: format!("{offset:?}"),
+            reason: "a deformation offset must be finite and within 100 head radii",
+        });
+    }
+    Ok(())
+}
+
+/// The strips a stroke makes: one (three for a braid), twice that with mirror.
+pub fn stroke_strips(head: &Head, stroke: &Stroke) -> Result<Vec<Strip>> {
+    validate_polyline(&stroke.points)?;
+    validate_params(&stroke.params)?;
     let mut out = stroke_strips_one(head, stroke, &stroke.points)?;
     if stroke.mirror {
         let mirrored: Vec<Vec3> = stroke
@@ -323,13 +340,7 @@ pub fn deform_strips(
     propagate: bool,
     sigma: f32,
 ) -> Result<()> {
-    if !offset.is_finite() || offset.length() > 100.0 * head.frame().radius {
-        return Err(CoreError::InvalidParameter {
-            name: "offset",
-            value: format!("{offset:?}"),
-            reason: "a deformation offset must be finite and within 100 head radii",
-        });
-    }
+    check_offset(head, offset)?;
     if let Some(bad) = selected.iter().find(|&&i| i >= strips.len()) {
         return Err(CoreError::Unknown {
             what: "strip",

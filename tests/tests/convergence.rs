@@ -31,6 +31,17 @@ fn run_seed(seed: u64) -> Result<String, String> {
     result
 }
 
+/// Applies a change on replica `to` and refolds it.
+fn deliver(replica: &mut Replica, to: usize, bytes: &[u8]) -> Result<(), String> {
+    replica
+        .doc
+        .apply_changes(bytes)
+        .map_err(|e| e.to_string())?;
+    replica
+        .refold()
+        .map_err(|e| format!("replica {to} refold: {e}"))
+}
+
 fn play(seed: u64, replicas: &mut [Replica]) -> Result<String, String> {
     let mut rng = SplitMix64::new(seed);
     let users = USERS;
@@ -65,26 +76,14 @@ fn play(seed: u64, replicas: &mut [Replica]) -> Result<String, String> {
             } else {
                 in_flight.swap_remove(k)
             };
-            replicas[to]
-                .doc
-                .apply_changes(&bytes)
-                .map_err(|e| e.to_string())?;
-            replicas[to]
-                .refold()
-                .map_err(|e| format!("replica {to} refold: {e}"))?;
+            deliver(&mut replicas[to], to, &bytes)?;
         }
     }
     // Deliver everything left, in random order.
     while !in_flight.is_empty() {
         let k = rng.below(in_flight.len());
         let (to, bytes) = in_flight.swap_remove(k);
-        replicas[to]
-            .doc
-            .apply_changes(&bytes)
-            .map_err(|e| e.to_string())?;
-        replicas[to]
-            .refold()
-            .map_err(|e| format!("replica {to} refold: {e}"))?;
+        deliver(&mut replicas[to], to, &bytes)?;
     }
     let hashes: Vec<String> = replicas
         .iter()

@@ -190,14 +190,7 @@ pub fn deform(
     offset: Vec3,
     propagate: bool,
 ) -> Result<OpBody> {
-    if !offset.is_finite() || offset.length() > 100.0 * folder.context().engine.head.frame().radius
-    {
-        return Err(CoreError::InvalidParameter {
-            name: "offset",
-            value: format!("{offset:?}"),
-            reason: "a deformation offset must be finite and within 100 head radii",
-        });
-    }
+    crate::brush::check_offset(folder.context().engine.head, offset)?;
     Ok(OpBody::Deform {
         strips: select_strips(folder, select)?,
         offset,

@@ -270,20 +270,7 @@ impl Op {
         match &self.body {
             OpBody::Stroke { stroke, .. } => {
                 crate::strip::validate_polyline(&stroke.points).map_err(|e| bad(e.to_string()))?;
-                let p = &stroke.params;
-                for (name, v) in [
-                    ("spin_radius", p.spin_radius),
-                    ("spin_turns", p.spin_turns),
-                    ("braid_width", p.braid_width),
-                    ("braid_periods", p.braid_periods),
-                    ("width", p.width),
-                ] {
-                    if !v.is_finite() || !(0.0..=100.0).contains(&v) {
-                        return Err(bad(format!(
-                            "brush parameter {name} = {v} is out of 0..=100"
-                        )));
-                    }
-                }
+                crate::brush::validate_params(&stroke.params).map_err(|e| bad(e.to_string()))?;
             }
             OpBody::Accept(a) => {
                 if a.guides.is_empty() {
