@@ -70,6 +70,20 @@ pub enum Command {
     },
     /// Replay a stored session's log into meshes.
     Replay(crate::session_cmd::ReplayArgs),
+    /// The live-collaboration relay: one room per session at ws://ADDR:PORT/SESSION_ID.
+    Serve(crate::collab_cmd::ServeArgs),
+    /// Issue or revoke access tokens.
+    Token {
+        /// What to do.
+        #[command(subcommand)]
+        action: crate::collab_cmd::TokenAction,
+    },
+    /// A headless replica: syncs with a relay, optionally plays a user's part of a script, reports.
+    Client(crate::collab_cmd::ClientArgs),
+    /// Load test of a relay: S sessions × C editor clients × R ops/s.
+    Loadtest(crate::collab_cmd::LoadtestArgs),
+    /// Counts the acknowledged ops of a load-test report that the database lacks.
+    LoadtestVerify(crate::collab_cmd::LoadtestVerifyArgs),
     /// Benchmarks.
     Bench {
         /// What to measure.
@@ -190,6 +204,11 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
         Command::Demo { out, seed } => demo(&out, seed),
         Command::Session { action } => crate::session_cmd::run(&action),
         Command::Replay(args) => crate::session_cmd::replay(&args),
+        Command::Serve(args) => crate::collab_cmd::serve(&args),
+        Command::Token { action } => crate::collab_cmd::token(&action),
+        Command::Client(args) => crate::collab_cmd::client(&args),
+        Command::Loadtest(args) => crate::collab_cmd::loadtest(&args),
+        Command::LoadtestVerify(args) => crate::collab_cmd::loadtest_verify(&args),
         Command::Suggest {
             guides,
             style,

@@ -5,6 +5,7 @@
 //! can drive the same code.
 
 pub mod cli;
+pub mod collab_cmd;
 pub mod context;
 pub mod export;
 pub mod import;

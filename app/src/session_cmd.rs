@@ -11,14 +11,14 @@ use hairbrush_core::session::{
     ActorId, FoldContext, Folder, Op, OpBody, OpMaker, ReplayMode, Script,
 };
 use hairbrush_core::suggest::{Engine, NearestStripBaseline, StyleClassifier, SuggestConfig};
-use hairbrush_storage::{Snapshot, Store};
+use hairbrush_storage::Store;
 use hairbrush_sync::SessionDoc;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 /// A snapshot is saved once this many ops were stored after the last one.
-pub const SNAPSHOT_EVERY_OPS: i64 = 1000;
+pub use hairbrush_sync::persist::SNAPSHOT_EVERY_OPS;
 
 /// Changes per durable transaction when a script is played (each op is its own automerge change).
 pub const APPEND_BATCH: usize = 256;
@@ -192,71 +192,13 @@ pub fn system_actor() -> ActorId {
     ActorId::for_name("hairbrush")
 }
 
-/// A stored session's document, its last change seq, and the op count of the latest snapshot.
-pub struct LoadedSession {
-    /// The document.
-    pub doc: SessionDoc,
-    /// Seq of the last stored change.
-    pub last_seq: i64,
-    /// Ops stored at the latest snapshot.
-    pub snapshot_ops: i64,
-}
+pub use hairbrush_sync::persist::{LoadedSession, maybe_snapshot};
 
-/// Loads a session: the latest snapshot and the changes after it (all changes when the snapshot is
-/// unreadable).
+/// Loads a session from storage (see [`hairbrush_sync::persist::load_session`]).
 pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Result<LoadedSession> {
-    let info = store.session(session).await?;
-    let snapshot = store.latest_snapshot(session).await?;
-    let after = snapshot.as_ref().map_or(0, |s| s.upto_seq);
-    let changes = store.changes_after(session, after).await?;
-    let last_seq = changes.last().map_or(after, |c| c.seq);
-    let loaded = SessionDoc::load_with_changes(
-        snapshot.as_ref().map(|s| s.bytes.as_slice()),
-        changes.iter().map(|c| c.bytes.as_slice()),
-        actor,
-    );
-    let doc = match (loaded, &snapshot) {
-        (Ok(doc), _) => doc,
-        (Err(e), Some(_)) => {
-            eprintln!(
-                "warning: snapshot of session {session} unreadable ({e}); loading all changes"
-            );
-            let all = store.changes_after(session, 0).await?;
-            SessionDoc::load_with_changes(None, all.iter().map(|c| c.bytes.as_slice()), actor)
-                .with_context(|| format!("loading session {session}"))?
-        }
-        (Err(e), None) => {
-            return Err(e).with_context(|| format!("loading session {session} ({})", info.name));
-        }
-    };
-    Ok(LoadedSession {
-        doc,
-        last_seq,
-        snapshot_ops: snapshot.map_or(0, |s| s.n_ops),
-    })
-}
-
-/// Stores a snapshot when enough ops arrived since the last one.
-pub async fn maybe_snapshot(
-    store: &Store,
-    session: &str,
-    loaded: &mut LoadedSession,
-) -> Result<()> {
-    let n = loaded.doc.ops().len() as i64;
-    if n - loaded.snapshot_ops >= SNAPSHOT_EVERY_OPS {
-        store
-            .save_snapshot(
-                session,
-                &Snapshot {
-                    upto_seq: loaded.last_seq,
-                    n_ops: n,
-                    bytes: loaded.doc.save(),
-                },
-            )
-            .await?;
-        loaded.snapshot_ops = n;
-    }
-    Ok(())
+    hairbrush_sync::persist::load_session(store, session, actor)
+        .await
+        .with_context(|| format!("loading session {session}"))
 }
 
 /// Picks the classifier by name: the shipped network or the baseline.

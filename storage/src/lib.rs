@@ -408,51 +408,65 @@ impl Store {
         session: &str,
         changes: &[(&[u8], i64)],
     ) -> Result<Vec<i64>> {
-        if let Some((b, _)) = changes.iter().find(|(b, _)| b.len() > MAX_CHANGE_BYTES) {
-            return Err(StorageError::Invalid {
-                what: "change",
-                why: format!("{} bytes exceeds {MAX_CHANGE_BYTES}", b.len()),
-            });
+        let mut seqs = self.append_batch(&[(session, changes)]).await?;
+        Ok(seqs.pop().unwrap_or_default())
+    }
+
+    /// Appends changes to several sessions' logs in one transaction (the relay's group commit);
+    /// returns each session's new sequence numbers once the transaction is durable. Nothing is
+    /// stored when anything is refused.
+    pub async fn append_batch(&self, batch: &[(&str, &[(&[u8], i64)])]) -> Result<Vec<Vec<i64>>> {
+        for (_, changes) in batch {
+            if let Some((b, _)) = changes.iter().find(|(b, _)| b.len() > MAX_CHANGE_BYTES) {
+                return Err(StorageError::Invalid {
+                    what: "change",
+                    why: format!("{} bytes exceeds {MAX_CHANGE_BYTES}", b.len()),
+                });
+            }
         }
         let err = self.db_error("append changes");
         let mut tx: Transaction<'_, Sqlite> = self.pool.begin().await.map_err(&err)?;
-        let exists = sqlx::query("SELECT 1 FROM sessions WHERE id = ?")
-            .bind(session)
-            .fetch_optional(&mut *tx)
-            .await
-            .map_err(&err)?;
-        if exists.is_none() {
-            return Err(StorageError::NotFound {
-                what: "session",
-                id: session.to_string(),
-            });
-        }
-        let last: i64 =
-            sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM changes WHERE session_id = ?")
-                .bind(session)
-                .fetch_one(&mut *tx)
-                .await
-                .and_then(|r| r.try_get(0))
-                .map_err(&err)?;
         let stored_ms = now_ms();
-        let mut seqs = Vec::with_capacity(changes.len());
-        for (k, (bytes, n_ops)) in changes.iter().enumerate() {
-            let seq = last + 1 + k as i64;
-            sqlx::query(
-                "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES (?, ?, ?, ?, ?)",
-            )
-            .bind(session)
-            .bind(seq)
-            .bind(*n_ops)
-            .bind(*bytes)
-            .bind(stored_ms)
-            .execute(&mut *tx)
-            .await
-            .map_err(&err)?;
-            seqs.push(seq);
+        let mut out = Vec::with_capacity(batch.len());
+        for (session, changes) in batch {
+            let exists = sqlx::query("SELECT 1 FROM sessions WHERE id = ?")
+                .bind(*session)
+                .fetch_optional(&mut *tx)
+                .await
+                .map_err(&err)?;
+            if exists.is_none() {
+                return Err(StorageError::NotFound {
+                    what: "session",
+                    id: session.to_string(),
+                });
+            }
+            let last: i64 =
+                sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM changes WHERE session_id = ?")
+                    .bind(*session)
+                    .fetch_one(&mut *tx)
+                    .await
+                    .and_then(|r| r.try_get(0))
+                    .map_err(&err)?;
+            let mut seqs = Vec::with_capacity(changes.len());
+            for (k, (bytes, n_ops)) in changes.iter().enumerate() {
+                let seq = last + 1 + k as i64;
+                sqlx::query(
+                    "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES (?, ?, ?, ?, ?)",
+                )
+                .bind(*session)
+                .bind(seq)
+                .bind(*n_ops)
+                .bind(*bytes)
+                .bind(stored_ms)
+                .execute(&mut *tx)
+                .await
+                .map_err(&err)?;
+                seqs.push(seq);
+            }
+            out.push(seqs);
         }
         tx.commit().await.map_err(&err)?;
-        Ok(seqs)
+        Ok(out)
     }
 
     /// A session's changes after `after_seq`, in order.

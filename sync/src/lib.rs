@@ -12,6 +12,13 @@
 //! session id), so replicas that never met still share one `ops` list, and merging any two gives
 //! the same list order on both. The decoded ops are kept beside the document and updated
 //! incrementally from automerge's patches: appending or receiving changes decodes only new ops.
+//!
+//! ## The relay
+//!
+//! [`protocol`] is the wire format, [`relay`] the WebSocket server (one room per session, changes
+//! checked and durable in storage before they are acknowledged or forwarded), [`client`] the client
+//! library the headless client, the load test and the editors use, [`persist`] loading a session
+//! from storage.
 
 use automerge::sync::{self, SyncDoc};
 use automerge::transaction::CommitOptions;
@@ -20,6 +27,11 @@ use automerge::{AutoCommit, ObjId, ObjType, PatchAction, ROOT, ReadDoc, ScalarVa
 use hairbrush_core::CoreError;
 use hairbrush_core::session::{ActorId, Op, SCHEMA_VERSION};
 use thiserror::Error;
+
+pub mod client;
+pub mod persist;
+pub mod protocol;
+pub mod relay;
 
 /// What can go wrong with a session document.
 #[derive(Debug, Error)]
@@ -38,6 +50,9 @@ pub enum SyncError {
         /// Why.
         source: CoreError,
     },
+    /// Storage failed.
+    #[error(transparent)]
+    Storage(#[from] hairbrush_storage::StorageError),
 }
 
 impl From<automerge::AutomergeError> for SyncError {
@@ -62,6 +77,7 @@ pub struct SessionDoc {
     doc: AutoCommit,
     ops_obj: ObjId,
     ops: Vec<Op>,
+    inserted: Vec<hairbrush_core::session::OpId>,
 }
 
 impl SessionDoc {
@@ -81,6 +97,7 @@ impl SessionDoc {
             doc,
             ops_obj,
             ops: Vec::new(),
+            inserted: Vec::new(),
         })
     }
 
@@ -151,7 +168,12 @@ impl SessionDoc {
             ops.push(decode_element(doc.get(&ops_obj, index)?, index)?);
         }
         doc.update_diff_cursor();
-        Ok(Self { doc, ops_obj, ops })
+        Ok(Self {
+            doc,
+            ops_obj,
+            ops,
+            inserted: Vec::new(),
+        })
     }
 
     /// The session id recorded in the genesis change.
@@ -194,7 +216,11 @@ impl SessionDoc {
             .commit_with(CommitOptions::default().with_time(time));
         self.doc.update_diff_cursor();
         self.ops.extend(ops.iter().cloned());
-        Ok(self.doc.save_incremental())
+        // Only this change: `save_incremental` would also carry whatever arrived since the last save.
+        self.doc
+            .get_last_local_change()
+            .map(|mut c| c.bytes().into_owned())
+            .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
     }
 
     /// Applies changes from elsewhere (`save_incremental` output, change bytes, a whole saved
@@ -208,6 +234,7 @@ impl SessionDoc {
 
     /// Takes the patches since the last look into the decoded op list.
     fn absorb_patches(&mut self) -> Result<()> {
+        self.inserted.clear();
         for patch in self.doc.diff_incremental() {
             if patch.obj != self.ops_obj {
                 return Err(SyncError::NotASession(format!(
@@ -227,6 +254,7 @@ impl SessionDoc {
                             self.ops.len()
                         )));
                     }
+                    self.inserted.extend(decoded.iter().map(|o| o.id));
                     self.ops.splice(index..index, decoded);
                 }
                 other => {
@@ -237,6 +265,39 @@ impl SessionDoc {
             }
         }
         Ok(())
+    }
+
+    /// Applies changes already parsed (and, on a relay, already checked). Same rules as
+    /// [`Self::apply_changes`].
+    pub fn apply_parsed(&mut self, changes: Vec<automerge::Change>) -> Result<()> {
+        self.doc.apply_changes(changes)?;
+        self.absorb_patches()
+    }
+
+    /// The ids of the ops the last `apply_changes`, `apply_parsed`, `merge` or sync `receive` added
+    /// (in the order automerge reported them).
+    pub fn last_inserted(&self) -> &[hairbrush_core::session::OpId] {
+        &self.inserted
+    }
+
+    /// Whether the document holds the change with this hash.
+    pub fn has_change(&mut self, hash: &automerge::ChangeHash) -> bool {
+        self.doc.get_change_meta_by_hash(hash).is_some()
+    }
+
+    /// Each actor's highest change sequence number in the document.
+    pub fn actor_seqs(&mut self) -> std::collections::BTreeMap<Vec<u8>, u64> {
+        let mut out = std::collections::BTreeMap::new();
+        for meta in self.doc.get_changes_meta(&[]) {
+            let e = out.entry(meta.actor.to_bytes().to_vec()).or_insert(0);
+            *e = (*e).max(meta.seq);
+        }
+        out
+    }
+
+    /// Changes that are waiting for dependencies this document lacks.
+    pub fn missing_deps(&mut self) -> Vec<automerge::ChangeHash> {
+        self.doc.get_missing_deps(&[])
     }
 
     /// The whole document, compacted.
@@ -348,6 +409,23 @@ impl SyncPeer {
     /// A peer we know nothing about.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A peer whose changes in sync messages are ignored (the relay takes changes only through
+    /// its checked path, never through the sync protocol).
+    pub fn new_read_only() -> Self {
+        Self {
+            state: sync::State::new_read_only(),
+        }
+    }
+
+    /// Whether the last sync message from the peer advertised heads that `doc` all has: we then
+    /// have everything the peer had when it sent that message.
+    pub fn have_their_heads(&self, doc: &mut SessionDoc) -> bool {
+        match &self.state.their_heads {
+            Some(h) => h.iter().all(|x| doc.has_change(x)),
+            None => false,
+        }
     }
 
     /// The next message for the peer, if any.

@@ -484,23 +484,12 @@ impl<'a> Folder<'a> {
 
     /// A strip id is known when an earlier op created it (whether or not it still exists).
     fn check_known(&self, i: usize, id: &StripId) -> Result<()> {
-        let op = &self.ops[i];
-        let unknown = || op_error(op, format!("names strip {id}, which no earlier op created"));
-        let Some(&c) = self.position.get(&id.op) else {
-            return Err(unknown());
-        };
-        if c >= i {
-            return Err(unknown());
+        let creator = self.position.get(&id.op).filter(|&&c| c < i);
+        if creator.is_some_and(|&c| super::admit::creates_strip(&self.ops[c], id.index)) {
+            Ok(())
+        } else {
+            Err(super::admit::unknown_strip(&self.ops[i], id))
         }
-        let known = match &self.ops[c].body {
-            OpBody::Accept(a) => a.strips.binary_search(&id.index).is_ok(),
-            OpBody::Stroke {
-                role: StrokeRole::Manual,
-                stroke,
-            } => (id.index as usize) < stroke_strip_count(stroke),
-            _ => false,
-        };
-        if known { Ok(()) } else { Err(unknown()) }
     }
 
     fn stroke_strips(&mut self, i: usize) -> Result<Arc<Vec<Strip>>> {

@@ -5,6 +5,7 @@
 //! The automerge document that orders the ops between replicas lives in `hairbrush-sync`; storage in
 //! `hairbrush-storage`. Here everything is pure: ops in, scene out.
 
+pub mod admit;
 pub mod fold;
 pub mod geometry;
 pub mod make;

@@ -1,0 +1,645 @@
+//! Live collaboration commands: `serve` (the relay), `token issue|revoke`, `client` (a headless
+//! replica that plays a user's part of a script), `loadtest` and `loadtest-verify`.
+
+use crate::context::World;
+use crate::session_cmd::{classifier, create_session, now_ms};
+use anyhow::{Context as _, Result, bail};
+use clap::{Args, Subcommand};
+use hairbrush_core::rng::SplitMix64;
+use hairbrush_core::session::random::{Mix, random_action};
+use hairbrush_core::session::{
+    ActorId, FoldContext, Folder, Op, OpBody, OpId, OpMaker, ReplayMode, Script,
+};
+use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_storage::{Role, Store};
+use hairbrush_sync::client::{Client, ClientConfig, ClientEvent, Observer};
+use hairbrush_sync::relay::{Admission, Relay, RelayConfig};
+use serde_json::json;
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Arguments of `serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// The SQLite database (created if missing).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// Address to listen on, ADDR:PORT (port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:7878")]
+    pub listen: String,
+    /// Seconds a silent connection stays open.
+    #[arg(long, default_value_t = 60)]
+    pub idle_timeout: u64,
+    /// Messages queued for one client before it is dropped as too slow.
+    #[arg(long, default_value_t = 1024)]
+    pub send_queue: usize,
+    /// Sustained messages per second one connection may send.
+    #[arg(long, default_value_t = 200.0)]
+    pub rate: f64,
+}
+
+/// `token` commands.
+#[derive(Debug, Subcommand)]
+pub enum TokenAction {
+    /// Issues a token for a user of a session; prints it as the last line.
+    Issue {
+        /// The SQLite database.
+        #[arg(long)]
+        db: PathBuf,
+        /// Session id.
+        #[arg(long)]
+        session: String,
+        /// User name.
+        #[arg(long)]
+        user: String,
+        /// owner, editor or viewer.
+        #[arg(long, value_parser = ["owner", "editor", "viewer"])]
+        role: String,
+    },
+    /// Revokes a token: connections with it are refused from now on.
+    Revoke {
+        /// The SQLite database.
+        #[arg(long)]
+        db: PathBuf,
+        /// The token.
+        #[arg(long)]
+        token: String,
+    },
+}
+
+/// Arguments of `client`.
+#[derive(Debug, Args)]
+pub struct ClientArgs {
+    /// ws://ADDR:PORT/SESSION_ID
+    #[arg(long)]
+    pub url: String,
+    /// The token.
+    #[arg(long)]
+    pub token: String,
+    /// The user whose steps of the script to play (with --script).
+    #[arg(long)]
+    pub user: Option<String>,
+    /// A session script (the format of `session run-script`).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Wait until the session was quiet this many ms before reporting.
+    #[arg(long, default_value_t = 1000)]
+    pub settle: u64,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 120)]
+    pub timeout: u64,
+    /// Classifier for accepts: network or baseline.
+    #[arg(long, default_value = "baseline", value_parser = ["network", "baseline"])]
+    pub classifier: String,
+    /// Print one JSON line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `loadtest`.
+#[derive(Debug, Args)]
+pub struct LoadtestArgs {
+    /// The server's SQLite database (sessions and tokens are created through it).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// ws://ADDR:PORT of the relay.
+    #[arg(long)]
+    pub url: String,
+    /// Sessions.
+    #[arg(long, default_value_t = 50)]
+    pub sessions: usize,
+    /// Editor clients per session.
+    #[arg(long, default_value_t = 8)]
+    pub clients: usize,
+    /// Ops per second each client sends.
+    #[arg(long, default_value_t = 10.0)]
+    pub rate: f64,
+    /// Seconds of sending.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Seed of the op mix.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Process id of the server, to report its CPU time and memory.
+    #[arg(long)]
+    pub server_pid: Option<u32>,
+    /// Also write the report here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `loadtest-verify`.
+#[derive(Debug, Args)]
+pub struct LoadtestVerifyArgs {
+    /// The server's SQLite database.
+    #[arg(long)]
+    pub db: PathBuf,
+    /// The report `loadtest` printed.
+    #[arg(long)]
+    pub report: PathBuf,
+    /// Print one JSON line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// The relay's admission check: a stroke must build strips on this head (the fold refuses strokes
+/// the brush collapses).
+pub fn stroke_admission(head: Arc<hairbrush_core::head::Head>) -> Admission {
+    Arc::new(move |op: &Op| match &op.body {
+        OpBody::Stroke { stroke, .. } => hairbrush_core::brush::stroke_strips(&head, stroke)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        _ => Ok(()),
+    })
+}
+
+/// `hairbrush serve`.
+pub fn serve(args: &ServeArgs) -> Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async {
+        let head = Arc::new(hairbrush_core::head::Head::hm08().context("loading the head")?);
+        let store = Store::open(&args.db).await?;
+        let listener = tokio::net::TcpListener::bind(&args.listen)
+            .await
+            .with_context(|| format!("listening on {}", args.listen))?;
+        let addr = listener.local_addr()?;
+        let cfg = RelayConfig {
+            idle_timeout: Duration::from_secs(args.idle_timeout.max(1)),
+            send_queue: args.send_queue.max(8),
+            rate_messages: args.rate.max(1.0),
+            burst_messages: 2.0 * args.rate.max(1.0),
+            ..RelayConfig::default()
+        };
+        let relay = Relay::new(store, cfg, Some(stroke_admission(head)));
+        println!("listening on ws://{addr}");
+        use std::io::Write as _;
+        let _ = std::io::stdout().flush();
+        tokio::select! {
+            r = relay.serve(listener) => r.context("accepting connections"),
+            _ = tokio::signal::ctrl_c() => Ok(()),
+        }
+    })
+}
+
+/// `hairbrush token …`.
+pub fn token(action: &TokenAction) -> Result<()> {
+    let rt = runtime()?;
+    rt.block_on(async {
+        match action {
+            TokenAction::Issue {
+                db,
+                session,
+                user,
+                role,
+            } => {
+                if user.is_empty() || user == "hairbrush" || user.len() > 64 {
+                    bail!("user names are 1–64 characters and not \"hairbrush\" (reserved)");
+                }
+                let store = Store::open(db).await?;
+                let role = Role::parse(role)?;
+                let token = store.issue_token(session, user, role).await?;
+                eprintln!("token for {user} ({}) on session {session}:", role.as_str());
+                println!("{token}");
+            }
+            TokenAction::Revoke { db, token } => {
+                let store = Store::open(db).await?;
+                store.revoke_token(token).await?;
+                println!("revoked");
+            }
+        }
+        Ok(())
+    })
+}
+
+fn fold_ctx<'a>(engine: &'a Engine<'a>, digest: &'a str) -> FoldContext<'a> {
+    FoldContext {
+        engine,
+        database: digest,
+        mode: ReplayMode::TrustLog,
+    }
+}
+
+/// `hairbrush client`.
+pub fn client(args: &ClientArgs) -> Result<()> {
+    let script = match &args.script {
+        Some(p) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            Some(Script::from_json(&bytes).with_context(|| format!("parsing {}", p.display()))?)
+        }
+        None => None,
+    };
+    let user = match (&script, &args.user) {
+        (Some(s), Some(u)) => {
+            if !s.users.contains(u) {
+                bail!("user {u} is not among the script's users {:?}", s.users);
+            }
+            Some(u.clone())
+        }
+        (Some(_), None) => bail!("--script needs --user: whose steps to play"),
+        (None, u) => u.clone(),
+    };
+    let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
+    let rt = runtime()?;
+    let summary = rt.block_on(async {
+        let actor = match &user {
+            Some(u) => crate::session_cmd::actor_for_user(u),
+            None => ActorId::for_name(&format!("observer:{}:{}", std::process::id(), now_ms())),
+        };
+        let client = Client::connect(ClientConfig::new(&args.url, &args.token, actor), None)?;
+        let timeout = Duration::from_secs(args.timeout);
+        client
+            .wait_caught_up(timeout)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+        let digest = world.db.digest_hex();
+        let mut played = 0usize;
+        if let (Some(script), Some(user)) = (&script, &user) {
+            let classifier = classifier(&args.classifier)?;
+            let ops: Vec<Op> = client.state().doc.ops().to_vec();
+            let mut folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
+            let mut maker = OpMaker::resume(actor, &ops);
+            for (i, step) in script.ops.iter().enumerate() {
+                if &step.user != user {
+                    continue;
+                }
+                let ops: Vec<Op> = client.state().doc.ops().to_vec();
+                folder.update(&ops)?;
+                let body = step
+                    .action
+                    .make(&folder, classifier.as_ref(), user)
+                    .with_context(|| format!("script step {i}"))?;
+                let op = maker.op(user, now_ms(), body);
+                client
+                    .submit(std::slice::from_ref(&op))
+                    .map_err(|e| anyhow::anyhow!("script step {i}: {e}"))?;
+                played += 1;
+            }
+        }
+        client
+            .wait_quiet(Duration::from_millis(args.settle), timeout)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let (ops, reconnects, role) = {
+            let st = client.state();
+            if let Some(f) = &st.fatal {
+                bail!("{f}");
+            }
+            (
+                st.doc.ops().to_vec(),
+                st.reconnects.saturating_sub(1),
+                st.role.clone(),
+            )
+        };
+        client.close().await;
+        let folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
+        let mesh = folder.scene().mesh(engine.config.n_cross)?;
+        Ok::<_, anyhow::Error>(json!({
+            "n_ops": ops.len(),
+            "mesh_hash": mesh.digest_hex(),
+            "played": played,
+            "n_strips": folder.scene().strips.len(),
+            "role": role,
+            "reconnects": reconnects,
+        }))
+    })?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}
+
+/// The op id as the load test reports it: `SESSION:ACTOR(32 hex):SEQ`.
+pub fn op_key(session: &str, id: &OpId) -> String {
+    let actor: String = id.actor.0.iter().map(|b| format!("{b:02x}")).collect();
+    format!("{session}:{actor}:{}", id.seq)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let k = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[k.min(sorted.len() - 1)]
+}
+
+/// CPU seconds and peak resident memory (MiB) of a process, from /proc.
+fn proc_usage(pid: u32) -> Option<(f64, f64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit_once(") ")?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = 100.0; // USER_HZ on Linux
+    let cpu = (fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?) / ticks;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let hwm = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+        .unwrap_or(0.0);
+    Some((cpu, hwm / 1024.0))
+}
+
+/// The load test's op mix: the realistic mix of the sessions issue with fewer accepts (each one is
+/// a full suggestion on the client and carries its geometry).
+pub fn loadtest_mix() -> Mix {
+    Mix {
+        guide: 45,
+        manual: 14,
+        accept: 1,
+        deform: 14,
+        delete: 6,
+        undo: 13,
+        redo: 7,
+    }
+}
+
+/// `hairbrush loadtest`.
+pub fn loadtest(args: &LoadtestArgs) -> Result<()> {
+    if args.sessions == 0 || args.clients < 2 || args.rate <= 0.0 || args.seconds <= 0.0 {
+        bail!("--sessions ≥ 1, --clients ≥ 2, --rate > 0 and --seconds > 0");
+    }
+    let world = Arc::new(World::load(hairbrush_core::db::DEFAULT_SEED)?);
+    let rt = runtime()?;
+    let report = rt.block_on(run_loadtest(args, world))?;
+    let text = serde_json::to_string(&report)?;
+    if let Some(out) = &args.out {
+        std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
+    }
+    if args.json {
+        println!("{text}");
+    } else {
+        let mut shown = report.clone();
+        if let Some(o) = shown.as_object_mut() {
+            o.remove("acked_ops");
+        }
+        println!("{}", serde_json::to_string_pretty(&shown)?);
+    }
+    Ok(())
+}
+
+struct Latencies {
+    sent: HashMap<OpId, Instant>,
+    samples: Vec<f64>,
+}
+
+async fn run_loadtest(args: &LoadtestArgs, world: Arc<World>) -> Result<serde_json::Value> {
+    let store = Store::open(&args.db).await?;
+    let base = args.url.trim_end_matches('/').to_string();
+    let mut sessions = Vec::new();
+    for s in 0..args.sessions {
+        let id = create_session(&store, &world, "baseline", &format!("loadtest {s}")).await?;
+        let mut tokens = Vec::new();
+        for c in 0..args.clients {
+            tokens.push(
+                store
+                    .issue_token(&id, &format!("u{c}"), Role::Editor)
+                    .await?,
+            );
+        }
+        sessions.push((id, tokens));
+    }
+    store.close().await;
+    let server_before = args.server_pid.and_then(proc_usage);
+    let me_before = proc_usage(std::process::id());
+    let lat = Arc::new(Mutex::new(Latencies {
+        sent: HashMap::new(),
+        samples: Vec::new(),
+    }));
+    let mut clients = Vec::new();
+    for (s, (id, tokens)) in sessions.iter().enumerate() {
+        for (c, token) in tokens.iter().enumerate() {
+            let actor = ActorId::for_name(&format!("loadtest:{}:{id}:{c}", args.seed));
+            let l = lat.clone();
+            let observer: Observer = Arc::new(move |e: &ClientEvent<'_>| {
+                if let ClientEvent::Received(ids) = e {
+                    let now = Instant::now();
+                    if let Ok(mut l) = l.lock() {
+                        for id in *ids {
+                            if let Some(t) = l.sent.get(id).copied() {
+                                l.samples.push(now.duration_since(t).as_secs_f64() * 1e3);
+                            }
+                        }
+                    }
+                }
+            });
+            let mut cfg = ClientConfig::new(format!("{base}/{id}"), token.clone(), actor);
+            cfg.reconnect_timeout = Duration::from_secs(60);
+            let client = Client::connect(cfg, Some(observer))?;
+            clients.push((s, c, id.clone(), actor, client));
+        }
+    }
+    for (_, _, _, _, client) in &clients {
+        client
+            .wait_caught_up(Duration::from_secs(60))
+            .await
+            .map_err(|e| anyhow::anyhow!("joining: {e}"))?;
+    }
+    let t0 = Instant::now();
+    let mut tasks = Vec::new();
+    for (s, c, id, actor, client) in &clients {
+        let (client, actor, world, lat) = (client.clone(), *actor, world.clone(), lat.clone());
+        let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
+        let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
+        let _ = id;
+        tasks.push(tokio::spawn(async move {
+            play_load(&client, actor, &world, &lat, seed, rate, seconds, &user).await
+        }));
+    }
+    let mut sent = 0usize;
+    let mut errors = Vec::new();
+    for t in tasks {
+        match t.await {
+            Ok(Ok(n)) => sent += n,
+            Ok(Err(e)) => errors.push(e),
+            Err(e) => errors.push(e.to_string()),
+        }
+    }
+    let send_s = t0.elapsed().as_secs_f64();
+    // Everything sent must be acknowledged and delivered: wait for it.
+    for (_, _, _, _, client) in &clients {
+        if let Err(e) = client
+            .wait_quiet(Duration::from_millis(500), Duration::from_secs(120))
+            .await
+        {
+            errors.push(e);
+        }
+    }
+    let mut acked_ops = Vec::new();
+    let mut reconnects = 0u64;
+    let mut per_session: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (_, _, id, _, client) in &clients {
+        let st = client.state();
+        acked_ops.extend(st.acked_ops.iter().map(|o| op_key(id, o)));
+        reconnects += st.reconnects.saturating_sub(1);
+        per_session
+            .entry(id.clone())
+            .or_default()
+            .push(st.doc.ops().len());
+        if let Some(f) = &st.fatal {
+            errors.push(f.clone());
+        }
+    }
+    for (_, _, _, _, client) in &clients {
+        client.close().await;
+    }
+    let diverged = per_session
+        .values()
+        .filter(|v| v.iter().any(|n| *n != v[0]))
+        .count();
+    let mut samples = lat.lock().map(|l| l.samples.clone()).unwrap_or_default();
+    samples.sort_by(f64::total_cmp);
+    let server_after = args.server_pid.and_then(proc_usage);
+    let me_after = proc_usage(std::process::id());
+    let expected_deliveries = acked_ops.len() * (args.clients - 1);
+    errors.sort();
+    errors.dedup();
+    Ok(json!({
+        "sent": sent,
+        "acked": acked_ops.len(),
+        "p50_ms": percentile(&samples, 0.5),
+        "p99_ms": percentile(&samples, 0.99),
+        "max_ms": samples.last().copied().unwrap_or(0.0),
+        "deliveries": samples.len(),
+        "expected_deliveries": expected_deliveries,
+        "reconnects": reconnects,
+        "sessions": args.sessions,
+        "clients": args.clients,
+        "rate": args.rate,
+        "seconds": args.seconds,
+        "send_seconds": send_s,
+        "diverged_sessions": diverged,
+        "errors": errors.iter().take(20).collect::<Vec<_>>(),
+        "server_cpu_s": match (server_before, server_after) {
+            (Some(a), Some(b)) => json!(b.0 - a.0),
+            _ => json!(null),
+        },
+        "server_peak_rss_mib": server_after.map(|u| u.1),
+        "loadtest_cpu_s": match (me_before, me_after) {
+            (Some(a), Some(b)) => json!(b.0 - a.0),
+            _ => json!(null),
+        },
+        "acked_ops": acked_ops,
+    }))
+}
+
+/// One load-test client: a realistic mix at `rate` ops/s for `seconds`, made against the client's
+/// own ops (folded locally) so that every op is valid whatever the others do.
+#[allow(clippy::too_many_arguments)]
+async fn play_load(
+    client: &Client,
+    actor: ActorId,
+    world: &World,
+    lat: &Mutex<Latencies>,
+    seed: u64,
+    rate: f64,
+    seconds: f64,
+    user: &str,
+) -> Result<usize, String> {
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let digest = world.db.digest_hex();
+    let mut own = Folder::new(fold_ctx(&engine, &digest));
+    let mut maker = OpMaker::resume(actor, client.state().doc.ops());
+    let mut rng = SplitMix64::new(seed);
+    let mix = loadtest_mix();
+    let period = Duration::from_secs_f64(1.0 / rate);
+    // Spread the clients' phases over one period.
+    let start = Instant::now() + period.mul_f64(f64::from((seed % 1000) as u32) / 1000.0);
+    let n = (rate * seconds).round() as usize;
+    let mut sent = 0;
+    for k in 0..n {
+        let due = start + period.mul_f64(k as f64);
+        let now = Instant::now();
+        if due > now {
+            tokio::time::sleep(due - now).await;
+        }
+        let action = random_action(&own, &world.db, &mut rng, user, &mix);
+        let body = match action.make(&own, &NearestStripBaseline, user) {
+            Ok(b) => b,
+            Err(_) => continue, // e.g. a stroke the brush collapses: an artist redraws it
+        };
+        let op = maker.op(user, now_ms(), body);
+        if own.push(op.clone()).is_err() {
+            continue;
+        }
+        if let Ok(mut l) = lat.lock() {
+            l.sent.insert(op.id, Instant::now());
+        }
+        client.submit(std::slice::from_ref(&op))?;
+        sent += 1;
+    }
+    Ok(sent)
+}
+
+/// `hairbrush loadtest-verify`.
+pub fn loadtest_verify(args: &LoadtestVerifyArgs) -> Result<()> {
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(&args.report)
+            .with_context(|| format!("reading {}", args.report.display()))?,
+    )
+    .with_context(|| format!("parsing {}", args.report.display()))?;
+    let acked = report
+        .get("acked_ops")
+        .and_then(|v| v.as_array())
+        .context("the report has no acked_ops array")?;
+    let mut wanted: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for v in acked {
+        let s = v.as_str().context("acked_ops holds strings")?;
+        let (session, op) = s.split_once(':').context("acked op is SESSION:ACTOR:SEQ")?;
+        wanted
+            .entry(session.to_string())
+            .or_default()
+            .push(op.to_string());
+    }
+    let rt = runtime()?;
+    let (lost, checked, missing) = rt.block_on(async {
+        let store = Store::open(&args.db).await?;
+        let (mut lost, mut checked, mut missing) = (0usize, 0usize, Vec::new());
+        for (session, ops) in &wanted {
+            let loaded = crate::session_cmd::load_session(
+                &store,
+                session,
+                crate::session_cmd::system_actor(),
+            )
+            .await;
+            let have: std::collections::BTreeSet<String> = match &loaded {
+                Ok(l) => l.doc.ops().iter().map(|o| op_key(session, &o.id)).collect(),
+                Err(_) => Default::default(),
+            };
+            for op in ops {
+                checked += 1;
+                let key = format!("{session}:{op}");
+                if !have.contains(&key) {
+                    lost += 1;
+                    if missing.len() < 20 {
+                        missing.push(key);
+                    }
+                }
+            }
+        }
+        Ok::<_, anyhow::Error>((lost, checked, missing))
+    })?;
+    let out = json!({"lost": lost, "checked": checked, "missing": missing});
+    if args.json {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    if lost > 0 {
+        bail!("{lost} of {checked} acknowledged ops are not in the database");
+    }
+    Ok(())
+}

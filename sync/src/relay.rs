@@ -1,0 +1,1316 @@
+//! The relay server: one room per session at `ws://HOST:PORT/SESSION_ID`.
+//!
+//! - **Auth** happens before the WebSocket upgrade: the HTTP request is read (peeked) from the
+//!   socket, its token (`Authorization: Bearer T`, or `?token=T`) checked against storage, and a
+//!   bad, revoked or foreign token answered with HTTP 401/403 and a reason; no WebSocket is opened.
+//! - **Rooms** are actors (one task per loaded session) owning the session document. A change from
+//!   a peer is checked ([`Room::check_change`]: parse, dependencies, actor bound to that user, seq,
+//!   only inserts of valid ops into the op list, the fold's reference rules, the app's admission
+//!   check), applied in memory, stored durably through the group-commit writer, and only then
+//!   acknowledged to its sender and forwarded to the others. Sync-protocol replies are generated after
+//!   the batch is durable, so nothing that is not durable ever leaves the server. A refused change is
+//!   never stored; if it already touched the in-memory document, the room reloads from storage.
+//! - **Limits**: message and frame sizes, a bounded send queue per peer (a peer that does not keep
+//!   up is closed with [`close::TOO_SLOW`] and catches up when it reconnects), a token-bucket rate
+//!   limit per connection, an idle timeout, close codes with reasons.
+//! - **Presence** is relayed to the others of the room, rate-limited, never stored.
+//!
+//! The connection logic ([`Relay::connection`]) is generic over a stream and sink of [`WireIn`] /
+//! [`WireOut`], so it runs over tungstenite or over plain channels in tests.
+
+use crate::persist::{LoadedSession, load_session, maybe_snapshot};
+use crate::protocol::{MAX_FRAME_BYTES, MAX_MESSAGE_BYTES, Message, Presence, close};
+use crate::{SessionDoc, SyncPeer, parse_changes};
+use automerge::ChangeHash;
+use automerge::legacy::{Key, ObjectId, OpType};
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+use hairbrush_core::session::{ActorId, Op, OpBody, OpId, admit};
+use hairbrush_storage::{Grant, Role, Store};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::io::AsyncWriteExt;
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio_tungstenite::tungstenite::protocol::frame::CloseFrame;
+use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+
+pub use bytes::Bytes;
+
+/// The relay's limits and timings.
+#[derive(Clone, Debug)]
+pub struct RelayConfig {
+    /// Largest WebSocket message accepted.
+    pub max_message_bytes: usize,
+    /// Largest WebSocket frame accepted.
+    pub max_frame_bytes: usize,
+    /// Messages queued for one peer before it is dropped as too slow.
+    pub send_queue: usize,
+    /// Sustained messages per second one connection may send.
+    pub rate_messages: f64,
+    /// Burst of messages above the rate.
+    pub burst_messages: f64,
+    /// Sustained bytes per second one connection may send.
+    pub rate_bytes: f64,
+    /// Burst of bytes above the rate.
+    pub burst_bytes: f64,
+    /// Presence updates per second relayed per peer (more are dropped silently).
+    pub presence_per_s: f64,
+    /// A connection silent this long is closed.
+    pub idle_timeout: Duration,
+    /// The HTTP request must arrive within this.
+    pub handshake_timeout: Duration,
+    /// A room with no peers is unloaded after this.
+    pub room_idle: Duration,
+    /// Most changes in one `Changes` message.
+    pub max_changes_per_message: usize,
+}
+
+impl Default for RelayConfig {
+    fn default() -> Self {
+        Self {
+            max_message_bytes: MAX_MESSAGE_BYTES,
+            max_frame_bytes: MAX_FRAME_BYTES,
+            send_queue: 1024,
+            rate_messages: 200.0,
+            burst_messages: 400.0,
+            rate_bytes: 4.0 * 1024.0 * 1024.0,
+            burst_bytes: 32.0 * 1024.0 * 1024.0,
+            presence_per_s: 60.0,
+            idle_timeout: Duration::from_secs(60),
+            handshake_timeout: Duration::from_secs(10),
+            room_idle: Duration::from_secs(30),
+            max_changes_per_message: 1024,
+        }
+    }
+}
+
+/// An extra check of each op before it is admitted (the app uses it to refuse strokes the brush
+/// cannot build); `Err` holds the reason.
+pub type Admission = Arc<dyn Fn(&Op) -> Result<(), String> + Send + Sync>;
+
+/// Counters of what the relay did.
+#[derive(Debug, Default)]
+pub struct RelayStats {
+    /// WebSocket connections accepted.
+    pub connections: AtomicU64,
+    /// Handshakes refused (bad token, bad path).
+    pub refused_handshakes: AtomicU64,
+    /// Changes stored.
+    pub changes_stored: AtomicU64,
+    /// Changes refused.
+    pub changes_refused: AtomicU64,
+    /// Peers dropped for not keeping up.
+    pub slow_peers: AtomicU64,
+    /// Room reloads after a refused change touched the in-memory document.
+    pub room_reloads: AtomicU64,
+}
+
+/// What the generic connection reads.
+#[derive(Debug)]
+pub enum WireIn {
+    /// A binary message.
+    Binary(Bytes),
+    /// A text message (refused: the protocol is binary).
+    Text,
+    /// The peer closed.
+    Close,
+}
+
+/// What the generic connection writes.
+#[derive(Debug)]
+pub enum WireOut {
+    /// A binary message.
+    Binary(Bytes),
+    /// Close with a code and reason.
+    Close(u16, String),
+}
+
+/// The relay: storage, loaded rooms, the group-commit writer.
+#[derive(Clone)]
+pub struct Relay {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    store: Store,
+    cfg: RelayConfig,
+    admission: Option<Admission>,
+    rooms: Mutex<HashMap<String, mpsc::Sender<RoomCmd>>>,
+    writer: mpsc::Sender<WriteReq>,
+    next_peer: AtomicU64,
+    stats: RelayStats,
+}
+
+struct WriteReq {
+    session: String,
+    changes: Vec<(Vec<u8>, i64)>,
+    reply: oneshot::Sender<Result<i64, String>>,
+}
+
+impl Relay {
+    /// A relay over `store` (must be called inside a tokio runtime: it spawns the writer).
+    pub fn new(store: Store, cfg: RelayConfig, admission: Option<Admission>) -> Self {
+        let (writer, rx) = mpsc::channel(4096);
+        tokio::spawn(writer_task(store.clone(), rx));
+        Self {
+            inner: Arc::new(Inner {
+                store,
+                cfg,
+                admission,
+                rooms: Mutex::new(HashMap::new()),
+                writer,
+                next_peer: AtomicU64::new(1),
+                stats: RelayStats::default(),
+            }),
+        }
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &RelayStats {
+        &self.inner.stats
+    }
+
+    /// The limits.
+    pub fn config(&self) -> &RelayConfig {
+        &self.inner.cfg
+    }
+
+    /// Accepts connections forever.
+    pub async fn serve(&self, listener: TcpListener) -> std::io::Result<()> {
+        loop {
+            let (stream, _) = listener.accept().await?;
+            let relay = self.clone();
+            tokio::spawn(async move { relay.handle_tcp(stream).await });
+        }
+    }
+
+    /// One TCP connection: the HTTP request is checked (token, session) before the upgrade.
+    pub async fn handle_tcp(&self, stream: TcpStream) {
+        let _ = stream.set_nodelay(true);
+        let cfg = &self.inner.cfg;
+        let head =
+            match tokio::time::timeout(cfg.handshake_timeout, peek_request_head(&stream)).await {
+                Ok(Ok(head)) => head,
+                Ok(Err(why)) => return refuse_http(stream, 400, &why, &self.inner.stats).await,
+                Err(_) => {
+                    return refuse_http(
+                        stream,
+                        408,
+                        "no request within the handshake timeout",
+                        &self.inner.stats,
+                    )
+                    .await;
+                }
+            };
+        let grant = match self.authorize(&head).await {
+            Ok(grant) => grant,
+            Err((status, why)) => {
+                return refuse_http(stream, status, &why, &self.inner.stats).await;
+            }
+        };
+        let ws_cfg = WebSocketConfig::default()
+            .max_message_size(Some(cfg.max_message_bytes))
+            .max_frame_size(Some(cfg.max_frame_bytes));
+        let ws = match tokio::time::timeout(
+            cfg.handshake_timeout,
+            tokio_tungstenite::accept_async_with_config(stream, Some(ws_cfg)),
+        )
+        .await
+        {
+            Ok(Ok(ws)) => ws,
+            _ => {
+                self.inner
+                    .stats
+                    .refused_handshakes
+                    .fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+        };
+        self.inner.stats.connections.fetch_add(1, Ordering::Relaxed);
+        let (sink, stream) = ws.split();
+        let incoming = stream.filter_map(|m| async move {
+            match m {
+                Ok(WsMessage::Binary(b)) => Some(Ok(WireIn::Binary(b))),
+                Ok(WsMessage::Text(_)) => Some(Ok(WireIn::Text)),
+                Ok(WsMessage::Close(_)) => Some(Ok(WireIn::Close)),
+                Ok(_) => None,
+                Err(e) => Some(Err(e.to_string())),
+            }
+        });
+        let outgoing = sink.with(|w: WireOut| async move {
+            Ok::<_, tokio_tungstenite::tungstenite::Error>(match w {
+                WireOut::Binary(b) => WsMessage::Binary(b),
+                WireOut::Close(code, reason) => WsMessage::Close(Some(CloseFrame {
+                    code: CloseCode::from(code),
+                    reason: reason.into(),
+                })),
+            })
+        });
+        self.connection(grant, Box::pin(incoming), Box::pin(outgoing))
+            .await;
+    }
+
+    async fn authorize(&self, head: &RequestHead) -> Result<Grant, (u16, String)> {
+        let session = head.path.trim_start_matches('/');
+        if session.is_empty()
+            || session.len() > 128
+            || !session
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err((
+                404,
+                format!("no session at path {:?}: use /SESSION_ID", head.path),
+            ));
+        }
+        let Some(token) = head.token.as_deref() else {
+            return Err((401, "no token: send Authorization: Bearer TOKEN".into()));
+        };
+        match self.inner.store.check_token(token).await {
+            Ok(Some(grant)) if grant.session == session => Ok(grant),
+            Ok(Some(grant)) => Err((
+                403,
+                format!("this token is for session {}, not {session}", grant.session),
+            )),
+            Ok(None) => Err((401, "invalid or revoked token".into())),
+            Err(e) => Err((500, format!("storage: {e}"))),
+        }
+    }
+
+    /// Serves one authorized peer over any transport: joins its room, then relays until either side
+    /// closes.
+    pub async fn connection<I, O>(&self, grant: Grant, mut incoming: I, mut outgoing: O)
+    where
+        I: Stream<Item = Result<WireIn, String>> + Unpin + Send,
+        O: Sink<WireOut> + Unpin + Send + 'static,
+    {
+        let cfg = self.inner.cfg.clone();
+        let peer = self.inner.next_peer.fetch_add(1, Ordering::Relaxed);
+        let (tx, mut rx) = mpsc::channel::<Bytes>(cfg.send_queue);
+        let (control, mut control_rx) = mpsc::channel::<(u16, String)>(1);
+        let (done_tx, mut done_rx) = watch::channel(false);
+        let writer = tokio::spawn(async move {
+            loop {
+                tokio::select! {
+                    biased;
+                    c = control_rx.recv() => {
+                        let (code, reason) = c.unwrap_or((1000, String::new()));
+                        let _ = outgoing.send(WireOut::Close(code, reason)).await;
+                        break;
+                    }
+                    f = rx.recv() => match f {
+                        Some(f) => if outgoing.send(WireOut::Binary(f)).await.is_err() { break; },
+                        None => { let _ = outgoing.send(WireOut::Close(1000, "bye".into())).await; break; }
+                    },
+                }
+            }
+            let _ = outgoing.close().await;
+            let _ = done_tx.send(true);
+        });
+        let room = match self.join(&grant, peer, tx.clone(), control.clone()).await {
+            Ok(room) => room,
+            Err(why) => {
+                let _ = control.try_send((1011, why));
+                let _ = writer.await;
+                return;
+            }
+        };
+        let mut bucket = Bucket::new(cfg.rate_messages, cfg.burst_messages);
+        let mut bytes_bucket = Bucket::new(cfg.rate_bytes, cfg.burst_bytes);
+        let shut = |code: u16, why: String| {
+            let _ = control.try_send((code, why));
+        };
+        loop {
+            let next = tokio::select! {
+                _ = done_rx.changed() => break,
+                n = tokio::time::timeout(cfg.idle_timeout, incoming.next()) => n,
+            };
+            let bytes = match next {
+                Err(_) => {
+                    shut(
+                        close::IDLE,
+                        format!("no message for {} s", cfg.idle_timeout.as_secs()),
+                    );
+                    break;
+                }
+                Ok(None) | Ok(Some(Ok(WireIn::Close))) => break,
+                Ok(Some(Err(e))) => {
+                    let code = if e.contains("too long")
+                        || e.contains("too big")
+                        || e.contains("Space limit")
+                    {
+                        1009
+                    } else {
+                        close::INVALID_MESSAGE
+                    };
+                    shut(code, truncate(&format!("transport error: {e}")));
+                    break;
+                }
+                Ok(Some(Ok(WireIn::Text))) => {
+                    shut(
+                        1003,
+                        "text messages are not part of the protocol: send binary".into(),
+                    );
+                    break;
+                }
+                Ok(Some(Ok(WireIn::Binary(b)))) => b,
+            };
+            if !bucket.take(1.0) || !bytes_bucket.take(bytes.len() as f64) {
+                shut(
+                    close::RATE_LIMITED,
+                    format!("rate limit of {} messages/s exceeded", cfg.rate_messages),
+                );
+                break;
+            }
+            let msg = match Message::decode(&bytes) {
+                Ok(m) => m,
+                Err(e) => {
+                    shut(close::INVALID_MESSAGE, truncate(&e));
+                    break;
+                }
+            };
+            let cmd = match msg {
+                Message::Sync(m) => RoomCmd::Sync { peer, message: m },
+                Message::Changes(changes) => {
+                    if !grant.role.can_write() {
+                        let m = format!(
+                            "{} is a viewer: viewers cannot change the session",
+                            grant.user
+                        );
+                        let _ = tx.try_send(Bytes::from(
+                            Message::Error {
+                                code: close::FORBIDDEN,
+                                message: m.clone(),
+                            }
+                            .encode(),
+                        ));
+                        shut(close::FORBIDDEN, m);
+                        break;
+                    }
+                    if changes.len() > cfg.max_changes_per_message {
+                        shut(
+                            close::INVALID_MESSAGE,
+                            format!(
+                                "{} changes in one message (at most {})",
+                                changes.len(),
+                                cfg.max_changes_per_message
+                            ),
+                        );
+                        break;
+                    }
+                    RoomCmd::Changes { peer, changes }
+                }
+                Message::Presence(p) => {
+                    if let Err(e) = p.validate() {
+                        shut(close::INVALID_MESSAGE, e);
+                        break;
+                    }
+                    RoomCmd::Presence { peer, presence: p }
+                }
+                Message::Ping(n) => {
+                    let _ = tx.try_send(Bytes::from(Message::Pong(n).encode()));
+                    continue;
+                }
+                Message::Pong(_) => continue,
+                other => {
+                    shut(
+                        close::INVALID_MESSAGE,
+                        format!("a client does not send {} messages", other.kind()),
+                    );
+                    break;
+                }
+            };
+            if room.send(cmd).await.is_err() {
+                shut(1011, "the room stopped".into());
+                break;
+            }
+        }
+        let _ = room.send(RoomCmd::Leave { peer }).await;
+        drop(tx);
+        let _ = tokio::time::timeout(Duration::from_secs(5), writer).await;
+    }
+
+    async fn join(
+        &self,
+        grant: &Grant,
+        peer: u64,
+        tx: mpsc::Sender<Bytes>,
+        control: mpsc::Sender<(u16, String)>,
+    ) -> Result<mpsc::Sender<RoomCmd>, String> {
+        for _ in 0..3 {
+            let room = {
+                let mut rooms = self.inner.rooms.lock().map_err(|_| "rooms lock poisoned")?;
+                match rooms.get(&grant.session) {
+                    Some(r) if !r.is_closed() => r.clone(),
+                    _ => {
+                        let (rtx, rrx) = mpsc::channel(4096);
+                        rooms.insert(grant.session.clone(), rtx.clone());
+                        tokio::spawn(room_task(
+                            self.inner.clone(),
+                            grant.session.clone(),
+                            rtx.clone(),
+                            rrx,
+                        ));
+                        rtx
+                    }
+                }
+            };
+            let (reply, wait) = oneshot::channel();
+            let join = RoomCmd::Join {
+                peer,
+                user: grant.user.clone(),
+                role: grant.role,
+                tx: tx.clone(),
+                control: control.clone(),
+                reply,
+            };
+            if room.send(join).await.is_err() {
+                continue;
+            }
+            match wait.await {
+                Ok(Ok(())) => return Ok(room),
+                Ok(Err(why)) => return Err(why),
+                Err(_) => continue,
+            }
+        }
+        Err("could not join the session's room".into())
+    }
+}
+
+fn truncate(s: &str) -> String {
+    // Close reasons must fit a control frame (123 bytes).
+    let mut out = String::new();
+    for c in s.chars() {
+        if out.len() + c.len_utf8() > 120 {
+            break;
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// A token bucket.
+struct Bucket {
+    rate: f64,
+    burst: f64,
+    level: f64,
+    at: Instant,
+}
+
+impl Bucket {
+    fn new(rate: f64, burst: f64) -> Self {
+        Self {
+            rate,
+            burst,
+            level: burst,
+            at: Instant::now(),
+        }
+    }
+
+    fn take(&mut self, n: f64) -> bool {
+        let now = Instant::now();
+        self.level =
+            (self.level + self.rate * now.duration_since(self.at).as_secs_f64()).min(self.burst);
+        self.at = now;
+        if self.level >= n {
+            self.level -= n;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// The parts of the HTTP upgrade request the relay needs.
+#[derive(Debug)]
+struct RequestHead {
+    path: String,
+    token: Option<String>,
+}
+
+/// Reads the request head without consuming it (the WebSocket handshake reads it again).
+async fn peek_request_head(stream: &TcpStream) -> Result<RequestHead, String> {
+    let mut buf = vec![0u8; 8192];
+    loop {
+        let n = stream.peek(&mut buf).await.map_err(|e| e.to_string())?;
+        if n == 0 {
+            return Err("connection closed before the request".into());
+        }
+        if let Some(end) = buf[..n].windows(4).position(|w| w == b"\r\n\r\n") {
+            return parse_request_head(&buf[..end]);
+        }
+        if n == buf.len() {
+            return Err("request head larger than 8 KiB".into());
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
+
+fn parse_request_head(head: &[u8]) -> Result<RequestHead, String> {
+    let text = std::str::from_utf8(head).map_err(|_| "request head is not UTF-8".to_string())?;
+    let mut lines = text.split("\r\n");
+    let first = lines.next().unwrap_or_default();
+    let mut parts = first.split(' ');
+    let (Some("GET"), Some(target)) = (parts.next(), parts.next()) else {
+        return Err(format!("not a GET request: {}", truncate(first)));
+    };
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+    let mut token = query
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("token="))
+        .map(str::to_string);
+    for line in lines {
+        if let Some((name, value)) = line.split_once(':')
+            && name.trim().eq_ignore_ascii_case("authorization")
+            && let Some(t) = value.trim().strip_prefix("Bearer ")
+        {
+            token = Some(t.trim().to_string());
+        }
+    }
+    Ok(RequestHead {
+        path: path.to_string(),
+        token,
+    })
+}
+
+async fn refuse_http(mut stream: TcpStream, status: u16, why: &str, stats: &RelayStats) {
+    stats.refused_handshakes.fetch_add(1, Ordering::Relaxed);
+    let text = match status {
+        400 => "Bad Request",
+        401 => "Unauthorized",
+        403 => "Forbidden",
+        404 => "Not Found",
+        408 => "Request Timeout",
+        _ => "Internal Server Error",
+    };
+    let body = format!("{why}\n");
+    let response = format!(
+        "HTTP/1.1 {status} {text}\r\nContent-Type: text/plain; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    let _ = stream.write_all(response.as_bytes()).await;
+    let _ = stream.shutdown().await;
+}
+
+/// The group-commit writer: every request waiting when a transaction starts goes into it.
+async fn writer_task(store: Store, mut rx: mpsc::Receiver<WriteReq>) {
+    while let Some(first) = rx.recv().await {
+        let mut batch = vec![first];
+        while batch.len() < 1024 {
+            match rx.try_recv() {
+                Ok(r) => batch.push(r),
+                Err(_) => break,
+            }
+        }
+        let refs: Vec<Vec<(&[u8], i64)>> = batch
+            .iter()
+            .map(|r| r.changes.iter().map(|(b, n)| (b.as_slice(), *n)).collect())
+            .collect();
+        let items: Vec<(&str, &[(&[u8], i64)])> = batch
+            .iter()
+            .zip(&refs)
+            .map(|(r, c)| (r.session.as_str(), c.as_slice()))
+            .collect();
+        match store.append_batch(&items).await {
+            Ok(seqs) => {
+                drop(items);
+                drop(refs);
+                for (req, s) in batch.into_iter().zip(seqs) {
+                    let _ = req.reply.send(Ok(s.last().copied().unwrap_or(0)));
+                }
+            }
+            Err(_) => {
+                // Isolate the failing request: store the others one by one.
+                drop(items);
+                drop(refs);
+                for req in batch {
+                    let c: Vec<(&[u8], i64)> = req
+                        .changes
+                        .iter()
+                        .map(|(b, n)| (b.as_slice(), *n))
+                        .collect();
+                    let r = store
+                        .append_changes(&req.session, &c)
+                        .await
+                        .map(|s| s.last().copied().unwrap_or(0))
+                        .map_err(|e| e.to_string());
+                    let _ = req.reply.send(r);
+                }
+            }
+        }
+    }
+}
+
+enum RoomCmd {
+    Join {
+        peer: u64,
+        user: String,
+        role: Role,
+        tx: mpsc::Sender<Bytes>,
+        control: mpsc::Sender<(u16, String)>,
+        reply: oneshot::Sender<Result<(), String>>,
+    },
+    Leave {
+        peer: u64,
+    },
+    Changes {
+        peer: u64,
+        changes: Vec<Vec<u8>>,
+    },
+    Sync {
+        peer: u64,
+        message: Vec<u8>,
+    },
+    Presence {
+        peer: u64,
+        presence: Presence,
+    },
+}
+
+struct PeerSlot {
+    user: String,
+    role: Role,
+    tx: mpsc::Sender<Bytes>,
+    control: mpsc::Sender<(u16, String)>,
+    sync: SyncPeer,
+    presence: Bucket,
+}
+
+/// The relay's replica of one session.
+struct Room {
+    id: String,
+    inner: Arc<Inner>,
+    loaded: LoadedSession,
+    peers: BTreeMap<u64, PeerSlot>,
+    /// Which user each actor writes for.
+    actor_users: HashMap<[u8; 16], String>,
+    /// Each actor's last change seq.
+    actor_seq: HashMap<Vec<u8>, u64>,
+    op_ids: HashSet<OpId>,
+    /// The automerge id of the op list.
+    list_obj: automerge::legacy::OpId,
+}
+
+/// The relay's own actor (it never writes ops).
+pub fn relay_actor() -> ActorId {
+    ActorId::for_name("hairbrush relay")
+}
+
+/// The automerge id of the op list object: made by the genesis change, the same in every replica.
+fn ops_list_id(session: &str) -> Result<automerge::legacy::OpId, String> {
+    let mut genesis = SessionDoc::new(session, relay_actor()).map_err(|e| e.to_string())?;
+    let changes = genesis.all_changes();
+    let first = changes.first().ok_or("no genesis change")?;
+    let change = parse_changes(first)
+        .map_err(|e| e.to_string())?
+        .pop()
+        .ok_or("no genesis change")?;
+    let expanded = change.decode();
+    let k = expanded
+        .operations
+        .iter()
+        .position(|o| matches!(o.action, OpType::Make(automerge::ObjType::List)))
+        .ok_or("genesis has no list")?;
+    Ok(automerge::legacy::OpId(
+        expanded.start_op.get() + k as u64,
+        expanded.actor_id.clone(),
+    ))
+}
+
+async fn room_task(
+    inner: Arc<Inner>,
+    id: String,
+    me: mpsc::Sender<RoomCmd>,
+    mut rx: mpsc::Receiver<RoomCmd>,
+) {
+    let mut room = match Room::load(inner.clone(), id.clone()).await {
+        Ok(r) => r,
+        Err(why) => {
+            // Answer every waiting join with the reason, then go away.
+            rx.close();
+            while let Some(cmd) = rx.recv().await {
+                if let RoomCmd::Join { reply, .. } = cmd {
+                    let _ = reply.send(Err(why.clone()));
+                }
+            }
+            remove_room(&inner, &id, &me);
+            return;
+        }
+    };
+    loop {
+        let first = if room.peers.is_empty() {
+            match tokio::time::timeout(inner.cfg.room_idle, rx.recv()).await {
+                Ok(Some(c)) => c,
+                Ok(None) | Err(_) => break,
+            }
+        } else {
+            match rx.recv().await {
+                Some(c) => c,
+                None => break,
+            }
+        };
+        let mut batch = vec![first];
+        while batch.len() < 1024 {
+            match rx.try_recv() {
+                Ok(c) => batch.push(c),
+                Err(_) => break,
+            }
+        }
+        room.process(batch).await;
+    }
+    remove_room(&inner, &id, &me);
+    rx.close();
+    while let Some(cmd) = rx.recv().await {
+        // Joins that raced the unload retry on a fresh room (their reply is dropped).
+        drop(cmd);
+    }
+}
+
+fn remove_room(inner: &Inner, id: &str, me: &mpsc::Sender<RoomCmd>) {
+    if let Ok(mut rooms) = inner.rooms.lock()
+        && rooms.get(id).is_some_and(|r| r.same_channel(me))
+    {
+        rooms.remove(id);
+    }
+}
+
+/// A change that passed the checks, waiting to be stored.
+struct Admitted {
+    peer: u64,
+    bytes: Vec<u8>,
+    hash: ChangeHash,
+    n_ops: i64,
+}
+
+impl Room {
+    async fn load(inner: Arc<Inner>, id: String) -> Result<Self, String> {
+        let loaded = load_session(&inner.store, &id, relay_actor())
+            .await
+            .map_err(|e| format!("loading session {id}: {e}"))?;
+        let list_obj = ops_list_id(&id)?;
+        let mut room = Self {
+            id,
+            inner,
+            loaded,
+            peers: BTreeMap::new(),
+            actor_users: HashMap::new(),
+            actor_seq: HashMap::new(),
+            op_ids: HashSet::new(),
+            list_obj,
+        };
+        room.index();
+        Ok(room)
+    }
+
+    /// Rebuilds who-writes-for-whom, seqs and op ids from the document.
+    fn index(&mut self) {
+        self.actor_users.clear();
+        self.op_ids.clear();
+        // The genesis actor and the relay's own actor write for nobody.
+        self.actor_users.insert(
+            ActorId::for_name(&format!("genesis:{}", self.id)).0,
+            String::new(),
+        );
+        self.actor_users.insert(relay_actor().0, String::new());
+        for op in self.loaded.doc.ops() {
+            self.actor_users
+                .entry(op.id.actor.0)
+                .or_insert_with(|| op.author.clone());
+            self.op_ids.insert(op.id);
+        }
+        self.actor_seq = self.loaded.doc.actor_seqs().into_iter().collect();
+    }
+
+    async fn reload(&mut self) {
+        self.inner
+            .stats
+            .room_reloads
+            .fetch_add(1, Ordering::Relaxed);
+        match load_session(&self.inner.store, &self.id, relay_actor()).await {
+            Ok(l) => {
+                self.loaded = l;
+                self.index();
+            }
+            Err(e) => {
+                // Storage itself failed: close everyone; the room restarts on the next join.
+                for slot in self.peers.values() {
+                    let _ = slot
+                        .control
+                        .try_send((1011, truncate(&format!("session reload failed: {e}"))));
+                }
+                self.peers.clear();
+            }
+        }
+    }
+
+    fn send(&mut self, peer: u64, frame: Bytes) {
+        let slow = match self.peers.get(&peer) {
+            Some(slot) => match slot.tx.try_send(frame) {
+                Ok(()) => false,
+                Err(mpsc::error::TrySendError::Full(_)) => true,
+                Err(mpsc::error::TrySendError::Closed(_)) => {
+                    self.peers.remove(&peer);
+                    false
+                }
+            },
+            None => false,
+        };
+        if slow && let Some(slot) = self.peers.remove(&peer) {
+            self.inner.stats.slow_peers.fetch_add(1, Ordering::Relaxed);
+            let _ = slot.control.try_send((
+                close::TOO_SLOW,
+                "send queue full: reconnect to catch up".into(),
+            ));
+        }
+    }
+
+    fn refuse(&mut self, peer: u64, why: String) {
+        self.inner
+            .stats
+            .changes_refused
+            .fetch_add(1, Ordering::Relaxed);
+        let frame = Bytes::from(
+            Message::Error {
+                code: close::REFUSED,
+                message: why.clone(),
+            }
+            .encode(),
+        );
+        self.send(peer, frame);
+        if let Some(slot) = self.peers.remove(&peer) {
+            let _ = slot
+                .control
+                .try_send((close::REFUSED, truncate(&format!("change refused: {why}"))));
+        }
+    }
+
+    async fn process(&mut self, batch: Vec<RoomCmd>) {
+        let mut admitted: Vec<Admitted> = Vec::new();
+        let mut acks: BTreeMap<u64, Vec<ChangeHash>> = BTreeMap::new();
+        let mut syncs: Vec<(u64, Vec<u8>)> = Vec::new();
+        let mut batch_hashes: HashSet<ChangeHash> = HashSet::new();
+        for cmd in batch {
+            match cmd {
+                RoomCmd::Join {
+                    peer,
+                    user,
+                    role,
+                    tx,
+                    control,
+                    reply,
+                } => {
+                    let welcome = Message::Welcome {
+                        session: self.id.clone(),
+                        user: user.clone(),
+                        role: role.as_str().to_string(),
+                        n_ops: self.loaded.doc.ops().len() as u64,
+                    };
+                    let rate = self.inner.cfg.presence_per_s;
+                    self.peers.insert(
+                        peer,
+                        PeerSlot {
+                            user,
+                            role,
+                            tx,
+                            control,
+                            sync: SyncPeer::new_read_only(),
+                            presence: Bucket::new(rate, rate),
+                        },
+                    );
+                    self.send(peer, Bytes::from(welcome.encode()));
+                    let _ = reply.send(Ok(()));
+                }
+                RoomCmd::Leave { peer } => {
+                    if let Some(slot) = self.peers.remove(&peer) {
+                        let left = Bytes::from(
+                            Message::PeerLeft {
+                                user: slot.user,
+                                peer,
+                            }
+                            .encode(),
+                        );
+                        let others: Vec<u64> = self.peers.keys().copied().collect();
+                        for p in others {
+                            self.send(p, left.clone());
+                        }
+                    }
+                }
+                RoomCmd::Presence { peer, presence } => {
+                    let Some(slot) = self.peers.get_mut(&peer) else {
+                        continue;
+                    };
+                    if !slot.presence.take(1.0) {
+                        continue;
+                    }
+                    let frame = Bytes::from(
+                        Message::PeerPresence {
+                            user: slot.user.clone(),
+                            peer,
+                            presence,
+                        }
+                        .encode(),
+                    );
+                    for (p, s) in &self.peers {
+                        if *p != peer {
+                            // Presence is ephemeral: a full queue drops it instead of the peer.
+                            let _ = s.tx.try_send(frame.clone());
+                        }
+                    }
+                }
+                RoomCmd::Sync { peer, message } => syncs.push((peer, message)),
+                RoomCmd::Changes { peer, changes } => {
+                    let Some(slot) = self.peers.get(&peer) else {
+                        continue;
+                    };
+                    let (user, role) = (slot.user.clone(), slot.role);
+                    match self.admit_changes(peer, &user, role, &changes, &mut batch_hashes) {
+                        Ok((mut new, dups)) => {
+                            acks.entry(peer).or_default().extend(dups);
+                            admitted.append(&mut new);
+                        }
+                        Err((why, touched)) => {
+                            self.refuse(peer, why);
+                            if touched {
+                                // Store what passed before, then forget the refused change.
+                                self.flush(std::mem::take(&mut admitted), &mut acks).await;
+                                batch_hashes.clear();
+                                self.reload().await;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        self.flush(admitted, &mut acks).await;
+        for (peer, hashes) in acks {
+            if !hashes.is_empty() {
+                let frame =
+                    Bytes::from(Message::Ack(hashes.iter().map(|h| h.0).collect()).encode());
+                self.send(peer, frame);
+            }
+        }
+        for (peer, message) in syncs {
+            let Some(slot) = self.peers.get_mut(&peer) else {
+                continue;
+            };
+            let reply = match slot.sync.receive(&mut self.loaded.doc, &message) {
+                Ok(_) => match slot.sync.generate(&mut self.loaded.doc) {
+                    Some(m) => Message::Sync(m),
+                    None => Message::SyncDone,
+                },
+                Err(e) => {
+                    let why = format!("invalid sync message: {e}");
+                    if let Some(slot) = self.peers.remove(&peer) {
+                        let _ = slot
+                            .control
+                            .try_send((close::INVALID_MESSAGE, truncate(&why)));
+                    }
+                    continue;
+                }
+            };
+            self.send(peer, Bytes::from(reply.encode()));
+        }
+    }
+
+    /// Stores admitted changes durably, then forwards them to the other peers and queues their
+    /// acknowledgements. When storage fails, nobody hears of them and the document forgets them.
+    async fn flush(&mut self, admitted: Vec<Admitted>, acks: &mut BTreeMap<u64, Vec<ChangeHash>>) {
+        if admitted.is_empty() {
+            return;
+        }
+        let (reply, wait) = oneshot::channel();
+        let req = WriteReq {
+            session: self.id.clone(),
+            changes: admitted
+                .iter()
+                .map(|a| (a.bytes.clone(), a.n_ops))
+                .collect(),
+            reply,
+        };
+        let stored = match self.inner.writer.send(req).await {
+            Ok(()) => wait
+                .await
+                .unwrap_or_else(|_| Err("the writer stopped".into())),
+            Err(_) => Err("the writer stopped".into()),
+        };
+        match stored {
+            Ok(last_seq) => {
+                self.loaded.last_seq = last_seq;
+                self.inner
+                    .stats
+                    .changes_stored
+                    .fetch_add(admitted.len() as u64, Ordering::Relaxed);
+                let mut by_peer: BTreeMap<u64, Vec<&Admitted>> = BTreeMap::new();
+                for a in &admitted {
+                    by_peer.entry(a.peer).or_default().push(a);
+                }
+                for (from, list) in &by_peer {
+                    let frame = Bytes::from(
+                        Message::Changes(list.iter().map(|a| a.bytes.clone()).collect()).encode(),
+                    );
+                    let others: Vec<u64> =
+                        self.peers.keys().copied().filter(|p| p != from).collect();
+                    for p in others {
+                        self.send(p, frame.clone());
+                    }
+                    acks.entry(*from)
+                        .or_default()
+                        .extend(list.iter().map(|a| a.hash));
+                }
+                if let Err(e) = maybe_snapshot(&self.inner.store, &self.id, &mut self.loaded).await
+                {
+                    eprintln!("warning: snapshot of session {} failed: {e}", self.id);
+                }
+            }
+            Err(why) => {
+                let senders: BTreeSet<u64> = admitted.iter().map(|a| a.peer).collect();
+                for p in senders {
+                    acks.remove(&p);
+                    self.refuse(p, format!("storage failed, nothing was stored: {why}"));
+                }
+                self.reload().await;
+            }
+        }
+    }
+
+    /// Checks one `Changes` message and applies what passes to the in-memory document. Returns the
+    /// admitted changes and the hashes of duplicates (already stored: acknowledged again). The error
+    /// says why, and whether the document was touched (then the room must reload).
+    fn admit_changes(
+        &mut self,
+        peer: u64,
+        user: &str,
+        role: Role,
+        changes: &[Vec<u8>],
+        batch_hashes: &mut HashSet<ChangeHash>,
+    ) -> Result<(Vec<Admitted>, Vec<ChangeHash>), (String, bool)> {
+        let mut parsed = Vec::new();
+        for (k, bytes) in changes.iter().enumerate() {
+            let mut list = parse_changes(bytes).map_err(|e| (format!("change {k}: {e}"), false))?;
+            match (list.pop(), list.is_empty()) {
+                (Some(c), true) => parsed.push((bytes, c)),
+                _ => {
+                    return Err((
+                        format!("change {k}: one automerge change per element expected"),
+                        false,
+                    ));
+                }
+            }
+        }
+        let mut dups = Vec::new();
+        let mut fresh = Vec::new();
+        let mut seqs: HashMap<Vec<u8>, u64> = HashMap::new();
+        let mut new_ops: Vec<Op> = Vec::new();
+        let mut to_apply = Vec::new();
+        let mut hashes = HashSet::new();
+        for (k, (bytes, change)) in parsed.into_iter().enumerate() {
+            let hash = change.hash();
+            if batch_hashes.contains(&hash)
+                || hashes.contains(&hash)
+                || self.loaded.doc.has_change(&hash)
+            {
+                dups.push(hash);
+                continue;
+            }
+            let ops = self
+                .check_change(
+                    user,
+                    role,
+                    &change,
+                    batch_hashes,
+                    &hashes,
+                    &mut seqs,
+                    &new_ops,
+                )
+                .map_err(|e| (format!("change {k} ({}): {e}", short_hash(&hash)), false))?;
+            hashes.insert(hash);
+            fresh.push(Admitted {
+                peer,
+                bytes: bytes.clone(),
+                hash,
+                n_ops: ops.len() as i64,
+            });
+            new_ops.extend(ops);
+            to_apply.push(change);
+        }
+        if fresh.is_empty() {
+            return Ok((fresh, dups));
+        }
+        let before = self.loaded.doc.ops().len();
+        if let Err(e) = self.loaded.doc.apply_parsed(to_apply) {
+            return Err((format!("the changes do not apply: {e}"), true));
+        }
+        if self.loaded.doc.ops().len() != before + new_ops.len()
+            || !self.loaded.doc.missing_deps().is_empty()
+        {
+            return Err(("the changes did not insert the ops they carry".into(), true));
+        }
+        if let Err(e) = check_positions(self.loaded.doc.ops(), &new_ops) {
+            return Err((e, true));
+        }
+        for op in &new_ops {
+            self.op_ids.insert(op.id);
+            self.actor_users
+                .entry(op.id.actor.0)
+                .or_insert_with(|| user.to_string());
+        }
+        for (a, s) in seqs {
+            self.actor_seq.insert(a, s);
+        }
+        batch_hashes.extend(hashes);
+        Ok((fresh, dups))
+    }
+
+    /// The checks of one change that need no list positions.
+    #[allow(clippy::too_many_arguments)]
+    fn check_change(
+        &mut self,
+        user: &str,
+        role: Role,
+        change: &automerge::Change,
+        batch_hashes: &HashSet<ChangeHash>,
+        message_hashes: &HashSet<ChangeHash>,
+        seqs: &mut HashMap<Vec<u8>, u64>,
+        earlier_in_message: &[Op],
+    ) -> Result<Vec<Op>, String> {
+        for dep in change.deps() {
+            if !batch_hashes.contains(dep)
+                && !message_hashes.contains(dep)
+                && !self.loaded.doc.has_change(dep)
+            {
+                return Err(format!(
+                    "it depends on change {}, which the server does not have (send changes in order)",
+                    short_hash(dep)
+                ));
+            }
+        }
+        let actor_bytes = change.actor_id().to_bytes().to_vec();
+        let actor: [u8; 16] = actor_bytes
+            .as_slice()
+            .try_into()
+            .map_err(|_| format!("its actor id has {} bytes, not 16", actor_bytes.len()))?;
+        if let Some(owner) = self.actor_users.get(&actor)
+            && owner != user
+        {
+            return Err(format!(
+                "actor {} writes for {}, not for {user}",
+                ActorId(actor),
+                if owner.is_empty() {
+                    "the system"
+                } else {
+                    owner
+                }
+            ));
+        }
+        let last = seqs
+            .get(&actor_bytes)
+            .or(self.actor_seq.get(&actor_bytes))
+            .copied()
+            .unwrap_or(0);
+        if change.seq() != last + 1 {
+            return Err(format!(
+                "it is change {} of actor {}, but the next is {} (two clients with one actor?)",
+                change.seq(),
+                ActorId(actor),
+                last + 1
+            ));
+        }
+        let expanded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| change.decode()))
+            .map_err(|_| "automerge could not expand it".to_string())?;
+        if expanded.operations.is_empty() {
+            return Err("it carries no ops".into());
+        }
+        if expanded.operations.len() > 4096 {
+            return Err(format!(
+                "{} ops in one change (at most 4096)",
+                expanded.operations.len()
+            ));
+        }
+        let list = ObjectId::Id(self.list_obj.clone());
+        let mut ops: Vec<Op> = Vec::with_capacity(expanded.operations.len());
+        for (j, o) in expanded.operations.iter().enumerate() {
+            if !o.insert || o.obj != list || !matches!(o.key, Key::Seq(_)) || !o.pred.is_empty() {
+                return Err(format!(
+                    "automerge op {j} is not an insert into the op list"
+                ));
+            }
+            let OpType::Put(automerge::ScalarValue::Bytes(b)) = &o.action else {
+                return Err(format!("automerge op {j} does not insert bytes"));
+            };
+            let op = Op::decode(b).map_err(|e| e.to_string())?;
+            if op.id.actor.0 != actor {
+                return Err(format!(
+                    "op {} claims another actor than its change's {}",
+                    op.id,
+                    ActorId(actor)
+                ));
+            }
+            if op.author != user {
+                return Err(format!(
+                    "op {} is authored by {:?}, but this connection is {user:?}",
+                    op.id, op.author
+                ));
+            }
+            if self.op_ids.contains(&op.id)
+                || ops.iter().chain(earlier_in_message).any(|p| p.id == op.id)
+            {
+                return Err(format!("op id {} is already in the log", op.id));
+            }
+            if matches!(op.body, OpBody::SetHead { .. } | OpBody::SetModel { .. })
+                && role != Role::Owner
+            {
+                return Err(format!(
+                    "op {}: only the session's owner sets the head or the model",
+                    op.id
+                ));
+            }
+            if let Some(admission) = &self.inner.admission {
+                admission(&op).map_err(|e| format!("op {}: {e}", op.id))?;
+            }
+            ops.push(op);
+        }
+        seqs.insert(actor_bytes, change.seq());
+        Ok(ops)
+    }
+}
+
+/// The fold's reference rules for the new ops, at the positions automerge gave them in the list.
+fn check_positions(ops: &[Op], new_ops: &[Op]) -> Result<(), String> {
+    let wanted: HashSet<OpId> = new_ops.iter().map(|o| o.id).collect();
+    let mut positions = Vec::with_capacity(wanted.len());
+    for (i, op) in ops.iter().enumerate().rev() {
+        if wanted.contains(&op.id) {
+            positions.push(i);
+            if positions.len() == wanted.len() {
+                break;
+            }
+        }
+    }
+    positions.sort_unstable();
+    for i in positions {
+        let op = &ops[i];
+        let refs = admit::references(op);
+        let mut found: HashMap<OpId, &Op> = HashMap::new();
+        if !refs.is_empty() {
+            let want: HashSet<OpId> = refs.into_iter().collect();
+            for earlier in ops[..i].iter().rev() {
+                if want.contains(&earlier.id) {
+                    found.insert(earlier.id, earlier);
+                    if found.len() == want.len() {
+                        break;
+                    }
+                }
+            }
+        }
+        admit::check_op(op, |id| found.get(id).copied()).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+fn short_hash(h: &ChangeHash) -> String {
+    h.0[..4].iter().map(|b| format!("{b:02x}")).collect()
+}
