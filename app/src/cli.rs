@@ -373,7 +373,7 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
         world.head_ms,
         world.db.styles.len(),
         world.db_ms,
-        &world.db.digest_hex()[..16]
+        &world.digest().to_string()[..16]
     );
     let picks = [
         ("scalp-short-left", 0, 0),
@@ -446,7 +446,7 @@ fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
         std::fs::write(&log, loaded.doc.save())
             .with_context(|| format!("writing {}", log.display()))?;
         let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-        let digest = world.db.digest_hex();
+        let digest = world.digest().to_string();
         let t0 = Instant::now();
         let folder = Folder::fold(
             FoldContext {

@@ -182,7 +182,11 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
             burst_messages: 2.0 * args.rate.max(1.0),
             ..RelayConfig::default()
         };
-        let relay = Relay::new(store, cfg, Some(stroke_admission(head)));
+        let relay = Relay::new(
+            crate::store_log::SqliteLog(store),
+            cfg,
+            Some(stroke_admission(head)),
+        );
         println!("listening on ws://{addr}");
         use std::io::Write as _;
         let _ = std::io::stdout().flush();
@@ -264,7 +268,7 @@ pub fn client(args: &ClientArgs) -> Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-        let digest = world.db.digest_hex();
+        let digest = world.digest().to_string();
         let mut played = 0usize;
         if let (Some(script), Some(user)) = (&script, &user) {
             let classifier = classifier(&args.classifier)?;
@@ -372,9 +376,15 @@ pub fn loadtest(args: &LoadtestArgs) -> Result<()> {
     if args.sessions == 0 || args.clients < 2 || args.rate <= 0.0 || args.seconds <= 0.0 {
         bail!("--sessions ≥ 1, --clients ≥ 2, --rate > 0 and --seconds > 0");
     }
-    let world = Arc::new(World::load(hairbrush_core::db::DEFAULT_SEED)?);
+    // One world and one engine for every simulated client, alive for the whole process.
+    let world: &'static World = Box::leak(Box::new(World::load(hairbrush_core::db::DEFAULT_SEED)?));
+    let engine: &'static Engine<'static> = Box::leak(Box::new(Engine::new(
+        &world.head,
+        &world.db,
+        SuggestConfig::default(),
+    )));
     let rt = runtime()?;
-    let report = rt.block_on(run_loadtest(args, world))?;
+    let report = rt.block_on(run_loadtest(args, world, engine))?;
     let text = serde_json::to_string(&report)?;
     if let Some(out) = &args.out {
         std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
@@ -396,7 +406,11 @@ struct Latencies {
     samples: Vec<f64>,
 }
 
-async fn run_loadtest(args: &LoadtestArgs, world: Arc<World>) -> Result<serde_json::Value> {
+async fn run_loadtest(
+    args: &LoadtestArgs,
+    world: &'static World,
+    engine: &'static Engine<'static>,
+) -> Result<serde_json::Value> {
     let store = Store::open(&args.db).await?;
     let base = args.url.trim_end_matches('/').to_string();
     let mut sessions = Vec::new();
@@ -451,12 +465,15 @@ async fn run_loadtest(args: &LoadtestArgs, world: Arc<World>) -> Result<serde_js
     let t0 = Instant::now();
     let mut tasks = Vec::new();
     for (s, c, id, actor, client) in &clients {
-        let (client, actor, world, lat) = (client.clone(), *actor, world.clone(), lat.clone());
+        let (client, actor, lat) = (client.clone(), *actor, lat.clone());
         let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
         let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
         let _ = id;
         tasks.push(tokio::spawn(async move {
-            play_load(&client, actor, &world, &lat, seed, rate, seconds, &user).await
+            play_load(
+                &client, actor, world, engine, &lat, seed, rate, seconds, &user,
+            )
+            .await
         }));
     }
     let mut sent = 0usize;
@@ -543,15 +560,15 @@ async fn play_load(
     client: &Client,
     actor: ActorId,
     world: &World,
+    engine: &Engine<'_>,
     lat: &Mutex<Latencies>,
     seed: u64,
     rate: f64,
     seconds: f64,
     user: &str,
 ) -> Result<usize, String> {
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
-    let mut own = Folder::new(fold_ctx(&engine, &digest));
+    let digest = world.digest().to_string();
+    let mut own = Folder::new(fold_ctx(engine, &digest));
     let mut maker = OpMaker::resume(actor, client.state().doc.ops());
     let mut rng = SplitMix64::new(seed);
     let mix = loadtest_mix();

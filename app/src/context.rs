@@ -16,6 +16,7 @@ pub struct World {
     pub head_ms: f64,
     /// Milliseconds spent generating the database.
     pub db_ms: f64,
+    digest: std::sync::OnceLock<String>,
 }
 
 /// Runs database jobs on all available cores. Jobs are claimed from a shared counter and results are
@@ -109,6 +110,12 @@ impl World {
             db,
             head_ms,
             db_ms,
+            digest: std::sync::OnceLock::new(),
         })
+    }
+
+    /// The database digest ([`Database::digest_hex`]), computed once: it hashes the whole database.
+    pub fn digest(&self) -> &str {
+        self.digest.get_or_init(|| self.db.digest_hex())
     }
 }

@@ -13,4 +13,5 @@ pub mod models_cmd;
 pub mod render;
 pub mod render_cmd;
 pub mod session_cmd;
+pub mod store_log;
 pub mod suggest;

@@ -135,7 +135,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         version: 1,
         config,
         generator_version: GENERATOR_VERSION,
-        database_digest: world.db.digest_hex(),
+        database_digest: world.digest().to_string(),
         weights_sha256: hash,
         seed: settings.seed,
         epochs: settings.epochs,
@@ -182,11 +182,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     }
     let (net, meta) = load_net(args.weights.as_deref())?;
     let world = World::load(DEFAULT_SEED)?;
-    if meta.database_digest != world.db.digest_hex() {
+    if meta.database_digest != world.digest().to_string() {
         eprintln!(
             "warning: the network was trained on database {} but this database is {}",
             meta.database_digest,
-            world.db.digest_hex()
+            world.digest().to_string()
         );
     }
     let queries = held_out(&world.db, &world.head, args.per_count, EVAL_SEED);

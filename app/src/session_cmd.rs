@@ -192,13 +192,32 @@ pub fn system_actor() -> ActorId {
     ActorId::for_name("hairbrush")
 }
 
-pub use hairbrush_sync::persist::{LoadedSession, maybe_snapshot};
+pub use hairbrush_sync::persist::LoadedSession;
+
+/// Stores a snapshot when enough ops arrived since the last one.
+pub async fn maybe_snapshot(
+    store: &Store,
+    session: &str,
+    loaded: &mut LoadedSession,
+) -> Result<()> {
+    hairbrush_sync::persist::maybe_snapshot(
+        &crate::store_log::SqliteLog(store.clone()),
+        session,
+        loaded,
+    )
+    .await
+    .with_context(|| format!("snapshot of session {session}"))
+}
 
 /// Loads a session from storage (see [`hairbrush_sync::persist::load_session`]).
 pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Result<LoadedSession> {
-    hairbrush_sync::persist::load_session(store, session, actor)
-        .await
-        .with_context(|| format!("loading session {session}"))
+    hairbrush_sync::persist::load_session(
+        &crate::store_log::SqliteLog(store.clone()),
+        session,
+        actor,
+    )
+    .await
+    .with_context(|| format!("loading session {session}"))
 }
 
 /// Picks the classifier by name: the shipped network or the baseline.
@@ -283,7 +302,7 @@ pub async fn create_session(
             "hairbrush",
             time,
             OpBody::SetModel {
-                database: world.db.digest_hex(),
+                database: world.digest().to_string(),
                 classifier: classifier_name.to_string(),
             },
         ),
@@ -317,7 +336,7 @@ pub async fn play_script(
 ) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
+    let digest = world.digest().to_string();
     let mut loaded = load_session(store, session, system_actor()).await?;
     let ctx = FoldContext {
         engine: &engine,
@@ -478,7 +497,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
+    let digest = world.digest().to_string();
     let ops: &[Op] = loaded.doc.ops();
     let n = args.until.unwrap_or(ops.len()).min(ops.len());
     let mode = if args.trust_log {
@@ -600,7 +619,7 @@ pub fn bench_replay(args: &BenchReplayArgs) -> Result<()> {
     }
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
+    let digest = world.digest().to_string();
     let t_gen = Instant::now();
     let ops = generate_ops(&engine, &digest, args.ops, args.seed)?;
     let generate_ms = t_gen.elapsed().as_secs_f64() * 1e3;
@@ -658,7 +677,7 @@ pub fn bench_store(args: &BenchStoreArgs) -> Result<()> {
     }
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-    let digest = world.db.digest_hex();
+    let digest = world.digest().to_string();
     let ops = generate_ops(&engine, &digest, args.ops, 1)?;
     let dir = std::env::temp_dir().join(format!("hairbrush-bench-store-{}", std::process::id()));
     let path = match &args.db {

@@ -6,8 +6,11 @@
 //!
 //! ## The document
 //!
-//! The root map holds `schema` (the op schema version) and `ops`, a list whose elements are encoded
-//! ops ([`hairbrush_core::session::Op::encode`]): append-only, one element per op. Every replica
+//! The root map holds `schema` (the op schema version), `layout` ([`DOC_LAYOUT`]) and `ops`, a list
+//! of chunk lists whose elements are encoded ops ([`hairbrush_core::session::Op::encode`]):
+//! append-only, one element per op, a new chunk every [`CHUNK_OPS`] ops. The session's op order is
+//! the chunks' concatenation. Chunks keep a remote insert cheap: automerge walks the list an insert
+//! lands in, so one flat list made applying a change cost O(ops in the session). Every replica
 //! of a session starts from the same genesis change (made by a fixed actor at time 0 from the
 //! session id), so replicas that never met still share one `ops` list, and merging any two gives
 //! the same list order on both. The decoded ops are kept beside the document and updated
@@ -51,8 +54,8 @@ pub enum SyncError {
         source: CoreError,
     },
     /// Storage failed.
-    #[error(transparent)]
-    Storage(#[from] hairbrush_storage::StorageError),
+    #[error("storage: {0}")]
+    Storage(String),
 }
 
 impl From<automerge::AutomergeError> for SyncError {
@@ -63,6 +66,13 @@ impl From<automerge::AutomergeError> for SyncError {
 
 /// Result type of this crate.
 pub type Result<T, E = SyncError> = std::result::Result<T, E>;
+
+/// Layout of the document: 2 = `ops` is a list of chunk lists of encoded ops.
+pub const DOC_LAYOUT: u64 = 2;
+
+/// Ops per chunk list before a new chunk is started (a remote insert walks its chunk only, so
+/// applying a change costs the same in a session of 100 or 100,000 ops).
+pub const CHUNK_OPS: usize = 128;
 
 /// Largest document or message accepted, in bytes.
 pub const MAX_DOCUMENT_BYTES: usize = 1 << 30;
@@ -76,6 +86,8 @@ fn am_actor(actor: ActorId) -> automerge::ActorId {
 pub struct SessionDoc {
     doc: AutoCommit,
     ops_obj: ObjId,
+    /// The chunk lists of `ops`, in order, with their lengths.
+    chunks: Vec<(ObjId, usize)>,
     ops: Vec<Op>,
     inserted: Vec<hairbrush_core::session::OpId>,
 }
@@ -89,6 +101,7 @@ impl SessionDoc {
         ))));
         doc.put(ROOT, "schema", u64::from(SCHEMA_VERSION))?;
         doc.put(ROOT, "session", session_id)?;
+        doc.put(ROOT, "layout", DOC_LAYOUT)?;
         let ops_obj = doc.put_object(ROOT, "ops", ObjType::List)?;
         doc.commit_with(CommitOptions::default().with_time(0));
         doc.set_actor(am_actor(actor));
@@ -96,6 +109,7 @@ impl SessionDoc {
         Ok(Self {
             doc,
             ops_obj,
+            chunks: Vec::new(),
             ops: Vec::new(),
             inserted: Vec::new(),
         })
@@ -158,19 +172,47 @@ impl SessionDoc {
             },
             _ => return Err(SyncError::NotASession("no schema version".into())),
         }
+        match doc.get(ROOT, "layout")? {
+            Some((Value::Scalar(s), _)) if matches!(s.as_ref(), ScalarValue::Uint(v) if *v == DOC_LAYOUT) =>
+                {}
+            Some((Value::Scalar(s), _)) => {
+                return Err(SyncError::NotASession(format!(
+                    "document layout {s}, this build reads layout {DOC_LAYOUT}"
+                )));
+            }
+            _ => {
+                return Err(SyncError::NotASession(format!(
+                    "a layout-1 document (one flat op list); this build reads layout {DOC_LAYOUT}"
+                )));
+            }
+        }
         let ops_obj = match doc.get(ROOT, "ops")? {
             Some((Value::Object(ObjType::List), id)) => id,
             _ => return Err(SyncError::NotASession("no ops list".into())),
         };
-        let n = doc.length(&ops_obj);
-        let mut ops = Vec::with_capacity(n);
-        for index in 0..n {
-            ops.push(decode_element(doc.get(&ops_obj, index)?, index)?);
+        let mut ops = Vec::new();
+        let mut chunks = Vec::new();
+        for c in 0..doc.length(&ops_obj) {
+            let chunk = match doc.get(&ops_obj, c)? {
+                Some((Value::Object(ObjType::List), id)) => id,
+                _ => {
+                    return Err(SyncError::NotASession(format!(
+                        "element {c} of the op list is not a chunk list"
+                    )));
+                }
+            };
+            let n = doc.length(&chunk);
+            for i in 0..n {
+                let index = ops.len();
+                ops.push(decode_element(doc.get(&chunk, i)?, index)?);
+            }
+            chunks.push((chunk, n));
         }
         doc.update_diff_cursor();
         Ok(Self {
             doc,
             ops_obj,
+            chunks,
             ops,
             inserted: Vec::new(),
         })
@@ -206,10 +248,19 @@ impl SessionDoc {
                 source,
             })?);
         }
-        let start = self.doc.length(&self.ops_obj);
-        for (k, bytes) in encoded.into_iter().enumerate() {
-            self.doc
-                .insert(&self.ops_obj, start + k, ScalarValue::Bytes(bytes))?;
+        // The decoded chunk lengths mirror the document's (automerge counts visible elements one
+        // by one).
+        if self.chunks.last().is_none_or(|c| c.1 >= CHUNK_OPS) {
+            let chunk = self
+                .doc
+                .insert_object(&self.ops_obj, self.chunks.len(), ObjType::List)?;
+            self.chunks.push((chunk, 0));
+        }
+        if let Some((chunk, len)) = self.chunks.last_mut() {
+            for bytes in encoded {
+                self.doc.insert(&*chunk, *len, ScalarValue::Bytes(bytes))?;
+                *len += 1;
+            }
         }
         let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
         self.doc
@@ -235,36 +286,78 @@ impl SessionDoc {
     /// Takes the patches since the last look into the decoded op list.
     fn absorb_patches(&mut self) -> Result<()> {
         self.inserted.clear();
+        let mut new_chunks = Vec::new();
         for patch in self.doc.diff_incremental() {
-            if patch.obj != self.ops_obj {
+            let PatchAction::Insert { index, values } = patch.action else {
                 return Err(SyncError::NotASession(format!(
-                    "a change modified {:?} outside the op list",
-                    patch.path.last().map(|(_, p)| p)
+                    "the op list is append-only, but a change did {}",
+                    patch.action
                 )));
-            }
-            match patch.action {
-                PatchAction::Insert { index, values } => {
-                    let mut decoded = Vec::with_capacity(values.len());
-                    for (k, (value, _, _)) in values.iter().enumerate() {
-                        decoded.push(decode_value(value, index + k)?);
-                    }
-                    if index > self.ops.len() {
-                        return Err(SyncError::NotASession(format!(
-                            "insert at {index} past the end ({})",
-                            self.ops.len()
-                        )));
-                    }
-                    self.inserted.extend(decoded.iter().map(|o| o.id));
-                    self.ops.splice(index..index, decoded);
-                }
-                other => {
+            };
+            if patch.obj == self.ops_obj {
+                // New chunks (their ops follow as patches of their own).
+                if index > self.chunks.len() {
                     return Err(SyncError::NotASession(format!(
-                        "the op list is append-only, but a change did {other}"
+                        "chunk inserted at {index} past the end ({})",
+                        self.chunks.len()
                     )));
                 }
+                for (k, (value, id, _)) in values.iter().enumerate() {
+                    if !matches!(value, Value::Object(ObjType::List)) {
+                        return Err(SyncError::NotASession(format!(
+                            "element {} of the op list is {value}, not a chunk list",
+                            index + k
+                        )));
+                    }
+                    self.chunks.insert(index + k, (id.clone(), 0));
+                    new_chunks.push(id.clone());
+                }
+                continue;
+            }
+            let Some(c) = self.chunks.iter().rposition(|(id, _)| *id == patch.obj) else {
+                return Err(SyncError::NotASession(
+                    "a change modified something outside the op list".into(),
+                ));
+            };
+            if index > self.chunks[c].1 {
+                return Err(SyncError::NotASession(format!(
+                    "insert at {index} past the end of chunk {c} ({})",
+                    self.chunks[c].1
+                )));
+            }
+            let flat = self.chunks[..c].iter().map(|(_, n)| n).sum::<usize>() + index;
+            let mut decoded = Vec::with_capacity(values.len());
+            for (k, (value, _, _)) in values.iter().enumerate() {
+                decoded.push(decode_value(value, flat + k)?);
+            }
+            self.chunks[c].1 += decoded.len();
+            self.inserted.extend(decoded.iter().map(|o| o.id));
+            self.ops.splice(flat..flat, decoded);
+        }
+        for id in new_chunks {
+            let have = self
+                .chunks
+                .iter()
+                .find(|(c, _)| *c == id)
+                .map_or(0, |c| c.1);
+            if self.doc.length(&id) != have {
+                return Err(SyncError::NotASession(
+                    "a new chunk's ops did not arrive as inserts".into(),
+                ));
             }
         }
         Ok(())
+    }
+
+    /// The automerge ids of the chunk lists, as (counter, actor bytes).
+    pub fn chunk_ids(&self) -> Vec<(u64, Vec<u8>)> {
+        self.chunks
+            .iter()
+            .filter_map(|(id, _)| match id {
+                ObjId::Id(counter, actor, _) => Some((*counter, actor.to_bytes().to_vec())),
+                ObjId::Root => None,
+            })
+            .collect()
     }
 
     /// Applies changes already parsed (and, on a relay, already checked). Same rules as

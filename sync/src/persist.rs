@@ -1,12 +1,104 @@
-//! A session document from storage: the latest snapshot, then the changes stored after it; and new
-//! snapshots as the log grows.
+//! Where the relay keeps sessions: the [`LogStore`] trait (implemented by the app over SQLite, and by
+//! the PostgreSQL fleet later), and loading a session document from it: the latest snapshot, then
+//! the changes stored after it; new snapshots as the log grows. This crate does not depend on the
+//! storage crate: the app wires them together.
 
-use crate::{Result, SessionDoc};
+use crate::{Result, SessionDoc, SyncError};
 use hairbrush_core::session::ActorId;
-use hairbrush_storage::{Snapshot, Store};
+use std::future::Future;
 
 /// A snapshot is stored once this many ops arrived since the last one.
 pub const SNAPSHOT_EVERY_OPS: i64 = 1000;
+
+/// Errors of a store, as text (the store's own error type stays with the store).
+pub type StoreResult<T> = std::result::Result<T, String>;
+
+/// One stored change.
+#[derive(Clone, Debug)]
+pub struct StoredChange {
+    /// Its sequence number in the session's log (from 1).
+    pub seq: i64,
+    /// Automerge change bytes.
+    pub bytes: Vec<u8>,
+}
+
+/// A stored snapshot of the whole document.
+#[derive(Clone, Debug)]
+pub struct StoredSnapshot {
+    /// The last change it contains.
+    pub upto_seq: i64,
+    /// Ops it contains.
+    pub n_ops: i64,
+    /// `SessionDoc::save` bytes.
+    pub bytes: Vec<u8>,
+}
+
+/// What a token allows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// Edits, and sets the head and the model.
+    Owner,
+    /// Edits.
+    Editor,
+    /// Reads and replays; never writes.
+    Viewer,
+}
+
+impl Role {
+    /// "owner", "editor", "viewer".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Owner => "owner",
+            Role::Editor => "editor",
+            Role::Viewer => "viewer",
+        }
+    }
+
+    /// Whether changes from this role are accepted.
+    pub fn can_write(self) -> bool {
+        !matches!(self, Role::Viewer)
+    }
+}
+
+/// A valid token: whose, for which session, with which role.
+#[derive(Clone, Debug)]
+pub struct Grant {
+    /// Session id.
+    pub session: String,
+    /// User name.
+    pub user: String,
+    /// Role.
+    pub role: Role,
+}
+
+/// Durable storage of session logs and tokens, as the relay needs it.
+pub trait LogStore: Send + Sync + 'static {
+    /// The latest snapshot of a session, if any.
+    fn latest_snapshot(
+        &self,
+        session: &str,
+    ) -> impl Future<Output = StoreResult<Option<StoredSnapshot>>> + Send;
+    /// A session's changes after `after_seq`, in order.
+    fn changes_after(
+        &self,
+        session: &str,
+        after_seq: i64,
+    ) -> impl Future<Output = StoreResult<Vec<StoredChange>>> + Send;
+    /// Appends `(bytes, n_ops)` changes to several sessions in one durable transaction; returns
+    /// each session's new sequence numbers once it is durable. All or nothing.
+    fn append_batch(
+        &self,
+        batch: &[(&str, &[(&[u8], i64)])],
+    ) -> impl Future<Output = StoreResult<Vec<Vec<i64>>>> + Send;
+    /// Stores a snapshot.
+    fn save_snapshot(
+        &self,
+        session: &str,
+        snapshot: StoredSnapshot,
+    ) -> impl Future<Output = StoreResult<()>> + Send;
+    /// The grant of a token, or `None` when it is unknown or revoked.
+    fn check_token(&self, token: &str) -> impl Future<Output = StoreResult<Option<Grant>>> + Send;
+}
 
 /// A session document loaded from storage, with where its log ends.
 #[derive(Debug)]
@@ -21,11 +113,25 @@ pub struct LoadedSession {
 
 /// Loads session `session` as replica `actor`: the latest snapshot and the changes after it, or
 /// every change when the snapshot is unreadable (with a warning on stderr).
-pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Result<LoadedSession> {
-    store.session(session).await?;
-    let snapshot = store.latest_snapshot(session).await?;
+pub async fn load_session(
+    store: &impl LogStore,
+    session: &str,
+    actor: ActorId,
+) -> Result<LoadedSession> {
+    let snapshot = store
+        .latest_snapshot(session)
+        .await
+        .map_err(SyncError::Storage)?;
     let after = snapshot.as_ref().map_or(0, |s| s.upto_seq);
-    let changes = store.changes_after(session, after).await?;
+    let changes = store
+        .changes_after(session, after)
+        .await
+        .map_err(SyncError::Storage)?;
+    if snapshot.is_none() && changes.is_empty() {
+        return Err(SyncError::NotASession(format!(
+            "session {session} has no stored log"
+        )));
+    }
     let mut last_seq = changes.last().map_or(after, |c| c.seq);
     let loaded = SessionDoc::load_with_changes(
         snapshot.as_ref().map(|s| s.bytes.as_slice()),
@@ -39,7 +145,10 @@ pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Resul
             eprintln!(
                 "warning: snapshot of session {session} unreadable ({e}); loading all changes"
             );
-            let all = store.changes_after(session, 0).await?;
+            let all = store
+                .changes_after(session, 0)
+                .await
+                .map_err(SyncError::Storage)?;
             last_seq = all.last().map_or(0, |c| c.seq);
             let doc =
                 SessionDoc::load_with_changes(None, all.iter().map(|c| c.bytes.as_slice()), actor)?;
@@ -56,7 +165,7 @@ pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Resul
 
 /// Stores a snapshot when [`SNAPSHOT_EVERY_OPS`] ops arrived since the last one.
 pub async fn maybe_snapshot(
-    store: &Store,
+    store: &impl LogStore,
     session: &str,
     loaded: &mut LoadedSession,
 ) -> Result<()> {
@@ -65,13 +174,14 @@ pub async fn maybe_snapshot(
         store
             .save_snapshot(
                 session,
-                &Snapshot {
+                StoredSnapshot {
                     upto_seq: loaded.last_seq,
                     n_ops: n,
                     bytes: loaded.doc.save(),
                 },
             )
-            .await?;
+            .await
+            .map_err(SyncError::Storage)?;
         loaded.snapshot_ops = n;
     }
     Ok(())

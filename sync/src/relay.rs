@@ -18,14 +18,13 @@
 //! The connection logic ([`Relay::connection`]) is generic over a stream and sink of [`WireIn`] /
 //! [`WireOut`], so it runs over tungstenite or over plain channels in tests.
 
-use crate::persist::{LoadedSession, load_session, maybe_snapshot};
+use crate::persist::{Grant, LoadedSession, LogStore, Role, load_session, maybe_snapshot};
 use crate::protocol::{MAX_FRAME_BYTES, MAX_MESSAGE_BYTES, Message, Presence, close};
 use crate::{SessionDoc, SyncPeer, parse_changes};
 use automerge::ChangeHash;
 use automerge::legacy::{Key, ObjectId, OpType};
 use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use hairbrush_core::session::{ActorId, Op, OpBody, OpId, admit};
-use hairbrush_storage::{Grant, Role, Store};
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -130,13 +129,12 @@ pub enum WireOut {
 }
 
 /// The relay: storage, loaded rooms, the group-commit writer.
-#[derive(Clone)]
-pub struct Relay {
-    inner: Arc<Inner>,
+pub struct Relay<S: LogStore> {
+    inner: Arc<Inner<S>>,
 }
 
-struct Inner {
-    store: Store,
+struct Inner<S> {
+    store: Arc<S>,
     cfg: RelayConfig,
     admission: Option<Admission>,
     rooms: Mutex<HashMap<String, mpsc::Sender<RoomCmd>>>,
@@ -151,10 +149,19 @@ struct WriteReq {
     reply: oneshot::Sender<Result<i64, String>>,
 }
 
-impl Relay {
+impl<S: LogStore> Clone for Relay<S> {
+    fn clone(&self) -> Self {
+        Self {
+            inner: self.inner.clone(),
+        }
+    }
+}
+
+impl<S: LogStore> Relay<S> {
     /// A relay over `store` (must be called inside a tokio runtime: it spawns the writer).
-    pub fn new(store: Store, cfg: RelayConfig, admission: Option<Admission>) -> Self {
+    pub fn new(store: S, cfg: RelayConfig, admission: Option<Admission>) -> Self {
         let (writer, rx) = mpsc::channel(4096);
+        let store = Arc::new(store);
         tokio::spawn(writer_task(store.clone(), rx));
         Self {
             inner: Arc::new(Inner {
@@ -597,7 +604,7 @@ async fn refuse_http(mut stream: TcpStream, status: u16, why: &str, stats: &Rela
 }
 
 /// The group-commit writer: every request waiting when a transaction starts goes into it.
-async fn writer_task(store: Store, mut rx: mpsc::Receiver<WriteReq>) {
+async fn writer_task<S: LogStore>(store: Arc<S>, mut rx: mpsc::Receiver<WriteReq>) {
     while let Some(first) = rx.recv().await {
         let mut batch = vec![first];
         while batch.len() < 1024 {
@@ -634,10 +641,9 @@ async fn writer_task(store: Store, mut rx: mpsc::Receiver<WriteReq>) {
                         .map(|(b, n)| (b.as_slice(), *n))
                         .collect();
                     let r = store
-                        .append_changes(&req.session, &c)
+                        .append_batch(&[(req.session.as_str(), c.as_slice())])
                         .await
-                        .map(|s| s.last().copied().unwrap_or(0))
-                        .map_err(|e| e.to_string());
+                        .map(|s| s.first().and_then(|s| s.last()).copied().unwrap_or(0));
                     let _ = req.reply.send(r);
                 }
             }
@@ -681,9 +687,9 @@ struct PeerSlot {
 }
 
 /// The relay's replica of one session.
-struct Room {
+struct Room<S: LogStore> {
     id: String,
-    inner: Arc<Inner>,
+    inner: Arc<Inner<S>>,
     loaded: LoadedSession,
     peers: BTreeMap<u64, PeerSlot>,
     /// Which user each actor writes for.
@@ -691,6 +697,8 @@ struct Room {
     /// Each actor's last change seq.
     actor_seq: HashMap<Vec<u8>, u64>,
     op_ids: HashSet<OpId>,
+    /// The automerge ids of the op list's chunks.
+    chunks: HashSet<(u64, Vec<u8>)>,
     /// The automerge id of the op list.
     list_obj: automerge::legacy::OpId,
 }
@@ -721,8 +729,8 @@ fn ops_list_id(session: &str) -> Result<automerge::legacy::OpId, String> {
     ))
 }
 
-async fn room_task(
-    inner: Arc<Inner>,
+async fn room_task<S: LogStore>(
+    inner: Arc<Inner<S>>,
     id: String,
     me: mpsc::Sender<RoomCmd>,
     mut rx: mpsc::Receiver<RoomCmd>,
@@ -770,7 +778,7 @@ async fn room_task(
     }
 }
 
-fn remove_room(inner: &Inner, id: &str, me: &mpsc::Sender<RoomCmd>) {
+fn remove_room<S>(inner: &Inner<S>, id: &str, me: &mpsc::Sender<RoomCmd>) {
     if let Ok(mut rooms) = inner.rooms.lock()
         && rooms.get(id).is_some_and(|r| r.same_channel(me))
     {
@@ -786,9 +794,9 @@ struct Admitted {
     n_ops: i64,
 }
 
-impl Room {
-    async fn load(inner: Arc<Inner>, id: String) -> Result<Self, String> {
-        let loaded = load_session(&inner.store, &id, relay_actor())
+impl<S: LogStore> Room<S> {
+    async fn load(inner: Arc<Inner<S>>, id: String) -> Result<Self, String> {
+        let loaded = load_session(&*inner.store, &id, relay_actor())
             .await
             .map_err(|e| format!("loading session {id}: {e}"))?;
         let list_obj = ops_list_id(&id)?;
@@ -800,6 +808,7 @@ impl Room {
             actor_users: HashMap::new(),
             actor_seq: HashMap::new(),
             op_ids: HashSet::new(),
+            chunks: HashSet::new(),
             list_obj,
         };
         room.index();
@@ -823,6 +832,7 @@ impl Room {
             self.op_ids.insert(op.id);
         }
         self.actor_seq = self.loaded.doc.actor_seqs().into_iter().collect();
+        self.chunks = self.loaded.doc.chunk_ids().into_iter().collect();
     }
 
     async fn reload(&mut self) {
@@ -830,7 +840,7 @@ impl Room {
             .stats
             .room_reloads
             .fetch_add(1, Ordering::Relaxed);
-        match load_session(&self.inner.store, &self.id, relay_actor()).await {
+        match load_session(&*self.inner.store, &self.id, relay_actor()).await {
             Ok(l) => {
                 self.loaded = l;
                 self.index();
@@ -1061,7 +1071,7 @@ impl Room {
                         .or_default()
                         .extend(list.iter().map(|a| a.hash));
                 }
-                if let Err(e) = maybe_snapshot(&self.inner.store, &self.id, &mut self.loaded).await
+                if let Err(e) = maybe_snapshot(&*self.inner.store, &self.id, &mut self.loaded).await
                 {
                     eprintln!("warning: snapshot of session {} failed: {e}", self.id);
                 }
@@ -1107,6 +1117,7 @@ impl Room {
         let mut new_ops: Vec<Op> = Vec::new();
         let mut to_apply = Vec::new();
         let mut hashes = HashSet::new();
+        let mut new_chunks = Vec::new();
         for (k, (bytes, change)) in parsed.into_iter().enumerate() {
             let hash = change.hash();
             if batch_hashes.contains(&hash)
@@ -1125,6 +1136,7 @@ impl Room {
                     &hashes,
                     &mut seqs,
                     &new_ops,
+                    &mut new_chunks,
                 )
                 .map_err(|e| (format!("change {k} ({}): {e}", short_hash(&hash)), false))?;
             hashes.insert(hash);
@@ -1161,6 +1173,7 @@ impl Room {
         for (a, s) in seqs {
             self.actor_seq.insert(a, s);
         }
+        self.chunks.extend(new_chunks);
         batch_hashes.extend(hashes);
         Ok((fresh, dups))
     }
@@ -1176,6 +1189,7 @@ impl Room {
         message_hashes: &HashSet<ChangeHash>,
         seqs: &mut HashMap<Vec<u8>, u64>,
         earlier_in_message: &[Op],
+        new_chunks: &mut Vec<(u64, Vec<u8>)>,
     ) -> Result<Vec<Op>, String> {
         for dep in change.deps() {
             if !batch_hashes.contains(dep)
@@ -1221,9 +1235,6 @@ impl Room {
         }
         let expanded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| change.decode()))
             .map_err(|_| "automerge could not expand it".to_string())?;
-        if expanded.operations.is_empty() {
-            return Err("it carries no ops".into());
-        }
         if expanded.operations.len() > 4096 {
             return Err(format!(
                 "{} ops in one change (at most 4096)",
@@ -1231,12 +1242,37 @@ impl Room {
             ));
         }
         let list = ObjectId::Id(self.list_obj.clone());
+        let change_actor = change.actor_id().clone();
         let mut ops: Vec<Op> = Vec::with_capacity(expanded.operations.len());
         for (j, o) in expanded.operations.iter().enumerate() {
-            if !o.insert || o.obj != list || !matches!(o.key, Key::Seq(_)) || !o.pred.is_empty() {
+            if !o.insert || !matches!(o.key, Key::Seq(_)) || !o.pred.is_empty() {
                 return Err(format!(
                     "automerge op {j} is not an insert into the op list"
                 ));
+            }
+            if o.obj == list {
+                // A new chunk of the op list.
+                if !matches!(o.action, OpType::Make(automerge::ObjType::List)) {
+                    return Err(format!(
+                        "automerge op {j} puts something other than a chunk into the op list"
+                    ));
+                }
+                let id = (
+                    expanded.start_op.get() + j as u64,
+                    change_actor.to_bytes().to_vec(),
+                );
+                new_chunks.push(id);
+                continue;
+            }
+            let in_chunk = match &o.obj {
+                ObjectId::Id(automerge::legacy::OpId(counter, actor)) => {
+                    let key = (*counter, actor.to_bytes().to_vec());
+                    self.chunks.contains(&key) || new_chunks.contains(&key)
+                }
+                ObjectId::Root => false,
+            };
+            if !in_chunk {
+                return Err(format!("automerge op {j} writes outside the op list"));
             }
             let OpType::Put(automerge::ScalarValue::Bytes(b)) = &o.action else {
                 return Err(format!("automerge op {j} does not insert bytes"));
@@ -1272,6 +1308,9 @@ impl Room {
                 admission(&op).map_err(|e| format!("op {}: {e}", op.id))?;
             }
             ops.push(op);
+        }
+        if ops.is_empty() {
+            return Err("it carries no ops".into());
         }
         seqs.insert(actor_bytes, change.seq());
         Ok(ops)

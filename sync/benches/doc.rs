@@ -1,0 +1,87 @@
+//! What a replica pays per op: appending a local op as a change, and applying a change that arrived
+//! (parse, automerge apply, patches, op decode), on documents of growing size.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
+use hairbrush_core::glam::Vec3;
+use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker, StrokeRole};
+use hairbrush_sync::{SessionDoc, parse_changes};
+use std::hint::black_box;
+
+fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
+    let points = (0..20)
+        .map(|i| {
+            Vec3::new(
+                k as f32 * 0.001,
+                8.0 - i as f32 * 0.05,
+                0.5 + i as f32 * 0.01,
+            )
+        })
+        .collect();
+    maker.op(
+        user,
+        u64::from(k),
+        OpBody::Stroke {
+            role: StrokeRole::Guide,
+            stroke: Stroke {
+                brush: BrushKind::Free,
+                mirror: false,
+                points,
+                params: BrushParams::default(),
+            },
+        },
+    )
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("replica_per_op");
+    for n in [100u32, 1000, 10_000] {
+        let (ana, bo) = (ActorId::for_name("ana"), ActorId::for_name("bo"));
+        let mut a = SessionDoc::new("bench", ana).expect("doc");
+        let mut b = SessionDoc::new("bench", bo).expect("doc");
+        let mut ma = OpMaker::new(ana);
+        for k in 0..n {
+            let ch = a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append");
+            b.apply_changes(&ch).expect("apply");
+        }
+        // Changes to apply, made ahead.
+        let next: Vec<Vec<u8>> = (0..2000)
+            .map(|k| {
+                a.append(&[stroke_op(&mut ma, "ana", n + k)])
+                    .expect("append")
+            })
+            .collect();
+        let base = b.save();
+        group.bench_with_input(BenchmarkId::new("apply", n), &n, |bench, _| {
+            bench.iter_custom(|iters| {
+                // Fresh changes only (a known change is skipped cheaply): reload the replica at size
+                // n, apply up to the pool's size, scale to `iters`.
+                let mut replica = SessionDoc::load(&base, bo).expect("load");
+                let k = (iters as usize).min(next.len());
+                let t = std::time::Instant::now();
+                for ch in &next[..k] {
+                    let parsed = parse_changes(ch).expect("parse");
+                    replica.apply_parsed(parsed).expect("apply");
+                }
+                black_box(replica.ops().len());
+                t.elapsed().mul_f64(iters as f64 / k as f64)
+            })
+        });
+        let mut mb = OpMaker::resume(bo, b.ops());
+        let mut j = 0u32;
+        group.bench_with_input(BenchmarkId::new("append", n), &n, |bench, _| {
+            bench.iter(|| {
+                j += 1;
+                black_box(b.append(&[stroke_op(&mut mb, "bo", j)]).expect("append"))
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(3));
+    targets = bench
+}
+criterion_main!(benches);
