@@ -13,7 +13,7 @@ use hairbrush_core::session::{
 use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
 use hairbrush_storage::{Role, Store};
 use hairbrush_sync::client::{Client, ClientConfig, ClientEvent, Observer};
-use hairbrush_sync::relay::{Admission, Relay, RelayConfig};
+use hairbrush_sync::relay::{Relay, RelayConfig};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
@@ -38,6 +38,9 @@ pub struct ServeArgs {
     /// Sustained messages per second one connection may send.
     #[arg(long, default_value_t = 200.0)]
     pub rate: f64,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
 /// `token` commands.
@@ -122,6 +125,12 @@ pub struct LoadtestArgs {
     /// Seed of the op mix.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Clients per session that keep a full replica (apply everything, fold their state, make
+    /// accepts); latency is measured at them. The others send the same kinds of ops and receive
+    /// every forwarded change without applying it, so the server's work is the same while the load
+    /// generator fits on the machine. Default: all clients are replicas.
+    #[arg(long)]
+    pub replicas: Option<usize>,
     /// Process id of the server, to report its CPU time and memory.
     #[arg(long)]
     pub server_pid: Option<u32>,
@@ -154,22 +163,21 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
-/// The relay's admission check: a stroke must build strips on this head (the fold refuses strokes
-/// the brush collapses).
-pub fn stroke_admission(head: Arc<hairbrush_core::head::Head>) -> Admission {
-    Arc::new(move |op: &Op| match &op.body {
-        OpBody::Stroke { stroke, .. } => hairbrush_core::brush::stroke_strips(&head, stroke)
-            .map(|_| ())
-            .map_err(|e| e.to_string()),
-        _ => Ok(()),
-    })
-}
-
 /// `hairbrush serve`.
 pub fn serve(args: &ServeArgs) -> Result<()> {
-    let rt = runtime()?;
+    let rt = match args.threads {
+        0 => runtime()?,
+        1 => tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("starting the async runtime")?,
+        n => tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(n)
+            .enable_all()
+            .build()
+            .context("starting the async runtime")?,
+    };
     rt.block_on(async {
-        let head = Arc::new(hairbrush_core::head::Head::hm08().context("loading the head")?);
         let store = Store::open(&args.db).await?;
         let listener = tokio::net::TcpListener::bind(&args.listen)
             .await
@@ -182,11 +190,7 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
             burst_messages: 2.0 * args.rate.max(1.0),
             ..RelayConfig::default()
         };
-        let relay = Relay::new(
-            crate::store_log::SqliteLog(store),
-            cfg,
-            Some(stroke_admission(head)),
-        );
+        let relay = Relay::new(crate::store_log::SqliteLog(store), cfg, None);
         println!("listening on ws://{addr}");
         use std::io::Write as _;
         let _ = std::io::stdout().flush();
@@ -433,6 +437,7 @@ async fn run_loadtest(
         sent: HashMap::new(),
         samples: Vec::new(),
     }));
+    let replicas = args.replicas.unwrap_or(args.clients).clamp(1, args.clients);
     let mut clients = Vec::new();
     for (s, (id, tokens)) in sessions.iter().enumerate() {
         for (c, token) in tokens.iter().enumerate() {
@@ -452,6 +457,7 @@ async fn run_loadtest(
             });
             let mut cfg = ClientConfig::new(format!("{base}/{id}"), token.clone(), actor);
             cfg.reconnect_timeout = Duration::from_secs(60);
+            cfg.apply_remote = c < replicas;
             let client = Client::connect(cfg, Some(observer))?;
             clients.push((s, c, id.clone(), actor, client));
         }
@@ -469,11 +475,16 @@ async fn run_loadtest(
         let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
         let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
         let _ = id;
+        let replica = *c < replicas;
         tasks.push(tokio::spawn(async move {
-            play_load(
-                &client, actor, world, engine, &lat, seed, rate, seconds, &user,
-            )
-            .await
+            if replica {
+                play_load(
+                    &client, actor, world, engine, &lat, seed, rate, seconds, &user,
+                )
+                .await
+            } else {
+                play_light(&client, actor, world, &lat, seed, rate, seconds, &user).await
+            }
         }));
     }
     let mut sent = 0usize;
@@ -498,9 +509,11 @@ async fn run_loadtest(
     let mut acked_ops = Vec::new();
     let mut reconnects = 0u64;
     let mut per_session: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-    for (_, _, id, _, client) in &clients {
+    let mut expected = 0usize;
+    for (_, c, id, _, client) in &clients {
         let st = client.state();
         acked_ops.extend(st.acked_ops.iter().map(|o| op_key(id, o)));
+        expected += st.acked_ops.len() * (replicas - usize::from(*c < replicas));
         reconnects += st.reconnects.saturating_sub(1);
         per_session
             .entry(id.clone())
@@ -513,15 +526,16 @@ async fn run_loadtest(
     for (_, _, _, _, client) in &clients {
         client.close().await;
     }
+    // Full replicas of one session must hold the same ops.
     let diverged = per_session
         .values()
-        .filter(|v| v.iter().any(|n| *n != v[0]))
+        .filter(|v| v[..replicas].iter().any(|n| *n != v[0]))
         .count();
     let mut samples = lat.lock().map(|l| l.samples.clone()).unwrap_or_default();
     samples.sort_by(f64::total_cmp);
     let server_after = args.server_pid.and_then(proc_usage);
     let me_after = proc_usage(std::process::id());
-    let expected_deliveries = acked_ops.len() * (args.clients - 1);
+    let expected_deliveries: usize = expected;
     errors.sort();
     errors.dedup();
     Ok(json!({
@@ -535,6 +549,7 @@ async fn run_loadtest(
         "reconnects": reconnects,
         "sessions": args.sessions,
         "clients": args.clients,
+        "replicas": replicas,
         "rate": args.rate,
         "seconds": args.seconds,
         "send_seconds": send_s,
@@ -584,13 +599,141 @@ async fn play_load(
             tokio::time::sleep(due - now).await;
         }
         let action = random_action(&own, &world.db, &mut rng, user, &mix);
-        let body = match action.make(&own, &NearestStripBaseline, user) {
-            Ok(b) => b,
-            Err(_) => continue, // e.g. a stroke the brush collapses: an artist redraws it
+        let body = match action {
+            // The local fold below builds the stroke's strips anyway: skip make's own check.
+            hairbrush_core::session::Action::Stroke {
+                role,
+                brush,
+                mirror,
+                points,
+                params,
+            } => OpBody::Stroke {
+                role,
+                stroke: hairbrush_core::brush::Stroke {
+                    brush,
+                    mirror,
+                    points,
+                    params,
+                },
+            },
+            other => match other.make(&own, &NearestStripBaseline, user) {
+                Ok(b) => b,
+                Err(_) => continue,
+            },
         };
         let op = maker.op(user, now_ms(), body);
         if own.push(op.clone()).is_err() {
             continue;
+        }
+        if let Ok(mut l) = lat.lock() {
+            l.sent.insert(op.id, Instant::now());
+        }
+        client.submit(std::slice::from_ref(&op))?;
+        sent += 1;
+    }
+    Ok(sent)
+}
+
+/// A send-only load-test client: the same kinds of ops without a local fold (strokes, deforms and
+/// deletes of its own manual strips, undo and redo of its own ops; no accepts, which need a fold and
+/// a suggestion).
+#[allow(clippy::too_many_arguments)]
+async fn play_light(
+    client: &Client,
+    actor: ActorId,
+    world: &World,
+    lat: &Mutex<Latencies>,
+    seed: u64,
+    rate: f64,
+    seconds: f64,
+    user: &str,
+) -> Result<usize, String> {
+    use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
+    use hairbrush_core::session::{StripId, StrokeRole};
+    let radius = world.head.frame().radius;
+    let mut maker = OpMaker::resume(actor, client.state().doc.ops());
+    let mut rng = SplitMix64::new(seed);
+    let mut manual: Vec<OpId> = Vec::new();
+    let mut mine: Vec<OpId> = Vec::new();
+    let mut undone: Vec<OpId> = Vec::new();
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let start = Instant::now() + period.mul_f64(f64::from((seed % 1000) as u32) / 1000.0);
+    let n = (rate * seconds).round() as usize;
+    let mut sent = 0;
+    for k in 0..n {
+        let due = start + period.mul_f64(k as f64);
+        let now = Instant::now();
+        if due > now {
+            tokio::time::sleep(due - now).await;
+        }
+        let pick = rng.below(100);
+        let body = if pick < 46 || (pick < 73 && manual.is_empty()) {
+            OpBody::Stroke {
+                role: if pick < 32 {
+                    StrokeRole::Guide
+                } else {
+                    StrokeRole::Manual
+                },
+                stroke: Stroke {
+                    brush: if rng.below(10) == 0 {
+                        BrushKind::Spin
+                    } else {
+                        BrushKind::Free
+                    },
+                    mirror: rng.below(6) == 0,
+                    points: hairbrush_core::session::random::random_stroke(
+                        &world.db, &mut rng, radius,
+                    ),
+                    params: BrushParams::default(),
+                },
+            }
+        } else if pick < 66 {
+            let strips: std::collections::BTreeSet<StripId> = (0..1 + rng.below(3))
+                .map(|_| StripId {
+                    op: manual[manual.len() - 1 - rng.below(manual.len().min(8))],
+                    index: 0,
+                })
+                .collect();
+            OpBody::Deform {
+                strips: strips.into_iter().collect(),
+                offset: hairbrush_core::glam::Vec3::new(rng.normal(), rng.normal(), rng.normal())
+                    * (0.1 * radius),
+                propagate: rng.below(2) == 0,
+            }
+        } else if pick < 73 {
+            OpBody::Delete {
+                strips: vec![StripId {
+                    op: manual[rng.below(manual.len())],
+                    index: 0,
+                }],
+            }
+        } else if pick < 90 || undone.is_empty() {
+            match mine.pop() {
+                Some(target) => {
+                    undone.push(target);
+                    OpBody::Undo { target }
+                }
+                None => continue,
+            }
+        } else {
+            match undone.pop() {
+                Some(target) => {
+                    mine.push(target);
+                    OpBody::Redo { target }
+                }
+                None => continue,
+            }
+        };
+        let op = maker.op(user, now_ms(), body);
+        if let OpBody::Stroke {
+            role: StrokeRole::Manual,
+            ..
+        } = op.body
+        {
+            manual.push(op.id);
+        }
+        if op.body.undo_redo_target().is_none() {
+            mine.push(op.id);
         }
         if let Ok(mut l) = lat.lock() {
             l.sent.insert(op.id, Instant::now());

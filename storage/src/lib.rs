@@ -429,17 +429,6 @@ impl Store {
         let stored_ms = now_ms();
         let mut out = Vec::with_capacity(batch.len());
         for (session, changes) in batch {
-            let exists = sqlx::query("SELECT 1 FROM sessions WHERE id = ?")
-                .bind(*session)
-                .fetch_optional(&mut *tx)
-                .await
-                .map_err(&err)?;
-            if exists.is_none() {
-                return Err(StorageError::NotFound {
-                    what: "session",
-                    id: session.to_string(),
-                });
-            }
             let last: i64 =
                 sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM changes WHERE session_id = ?")
                     .bind(*session)
@@ -447,21 +436,46 @@ impl Store {
                     .await
                     .and_then(|r| r.try_get(0))
                     .map_err(&err)?;
+            if last == 0 {
+                let exists = sqlx::query("SELECT 1 FROM sessions WHERE id = ?")
+                    .bind(*session)
+                    .fetch_optional(&mut *tx)
+                    .await
+                    .map_err(&err)?;
+                if exists.is_none() {
+                    return Err(StorageError::NotFound {
+                        what: "session",
+                        id: session.to_string(),
+                    });
+                }
+            }
+            // Many rows per statement: each statement is a round trip to sqlx's SQLite thread.
+            const ROWS: usize = 512;
             let mut seqs = Vec::with_capacity(changes.len());
-            for (k, (bytes, n_ops)) in changes.iter().enumerate() {
-                let seq = last + 1 + k as i64;
-                sqlx::query(
-                    "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES (?, ?, ?, ?, ?)",
-                )
-                .bind(*session)
-                .bind(seq)
-                .bind(*n_ops)
-                .bind(*bytes)
-                .bind(stored_ms)
-                .execute(&mut *tx)
-                .await
-                .map_err(&err)?;
-                seqs.push(seq);
+            for (c, rows) in changes.chunks(ROWS).enumerate() {
+                let mut sql = String::from(
+                    "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES ",
+                );
+                for k in 0..rows.len() {
+                    sql.push_str(if k == 0 {
+                        "(?, ?, ?, ?, ?)"
+                    } else {
+                        ", (?, ?, ?, ?, ?)"
+                    });
+                }
+                // Only placeholders are added to the text; every value is bound.
+                let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+                for (k, (bytes, n_ops)) in rows.iter().enumerate() {
+                    let seq = last + 1 + (c * ROWS + k) as i64;
+                    q = q
+                        .bind(*session)
+                        .bind(seq)
+                        .bind(*n_ops)
+                        .bind(*bytes)
+                        .bind(stored_ms);
+                    seqs.push(seq);
+                }
+                q.execute(&mut *tx).await.map_err(&err)?;
             }
             out.push(seqs);
         }

@@ -9,7 +9,7 @@
 //! The desktop editor and the VR mode use it through [`Client::state`] (the document and its ops)
 //! and an optional observer called for every [`ClientEvent`].
 
-use crate::protocol::{MAX_FRAME_BYTES, MAX_MESSAGE_BYTES, Message, Presence, close};
+use crate::protocol::{Message, Presence, close};
 use crate::{SessionDoc, SyncPeer, parse_changes};
 use bytes::Bytes;
 use futures_util::{SinkExt, StreamExt};
@@ -21,7 +21,6 @@ use tokio::sync::mpsc;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
-use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
 /// How the client connects.
 #[derive(Clone, Debug)]
@@ -35,6 +34,10 @@ pub struct ClientConfig {
     pub actor: ActorId,
     /// Reconnect after a lost connection.
     pub reconnect: bool,
+    /// Keep a full replica: apply what others send and catch up on (re)connecting. `false` makes a
+    /// send-only client (load generators): it sends real changes, receives every forwarded message
+    /// and counts it, but its document holds only its own changes.
+    pub apply_remote: bool,
     /// Give up when no connection succeeded for this long.
     pub reconnect_timeout: Duration,
     /// Keep-alive interval.
@@ -53,6 +56,7 @@ impl ClientConfig {
             token: token.into(),
             actor,
             reconnect: true,
+            apply_remote: true,
             reconnect_timeout: Duration::from_secs(30),
             ping_every: Duration::from_secs(10),
             read_timeout: Duration::from_secs(35),
@@ -130,6 +134,8 @@ pub struct ClientState {
     pub last_activity: Instant,
     /// Ops acknowledged so far.
     pub acked_ops: Vec<OpId>,
+    /// Changes of others received live.
+    pub received_changes: u64,
     out: Option<mpsc::UnboundedSender<WsMessage>>,
 }
 
@@ -176,6 +182,7 @@ impl Client {
                 last_error: None,
                 last_activity: Instant::now(),
                 acked_ops: Vec::new(),
+                received_changes: 0,
                 out: None,
             }),
             observer,
@@ -387,9 +394,7 @@ async fn connect_once(
         .map_err(|_| Failure::Transient(format!("connecting to {host} timed out")))?
         .map_err(|e| Failure::Transient(format!("connecting to {host}: {e}")))?;
     let _ = tcp.set_nodelay(true);
-    let ws_cfg = WebSocketConfig::default()
-        .max_message_size(Some(MAX_MESSAGE_BYTES))
-        .max_frame_size(Some(MAX_FRAME_BYTES));
+    let ws_cfg = crate::protocol::ws_config();
     let (ws, _) = match tokio::time::timeout(
         Duration::from_secs(10),
         tokio_tungstenite::client_async_with_config(request, tcp, Some(ws_cfg)),
@@ -423,8 +428,18 @@ async fn connect_once(
             tokio::select! {
                 m = out_rx.recv() => match m {
                     Some(m) => {
-                        let is_close = matches!(m, WsMessage::Close(_));
-                        if sink.send(m).await.is_err() || is_close { break; }
+                        let mut is_close = matches!(m, WsMessage::Close(_));
+                        let mut ok = sink.feed(m).await.is_ok();
+                        while ok && !is_close {
+                            match out_rx.try_recv() {
+                                Ok(m) => {
+                                    is_close = matches!(m, WsMessage::Close(_));
+                                    ok = sink.feed(m).await.is_ok();
+                                }
+                                Err(_) => break,
+                            }
+                        }
+                        if !ok || sink.flush().await.is_err() || is_close { break; }
                     }
                     None => break,
                 },
@@ -511,7 +526,9 @@ where
                 for chunk in pending.chunks(256) {
                     send(Message::Changes(chunk.to_vec()));
                 }
-                if let Some(m) = peer.generate(&mut st.doc) {
+                if !cfg.apply_remote {
+                    server_done = true;
+                } else if let Some(m) = peer.generate(&mut st.doc) {
                     send(Message::Sync(m));
                 }
                 st.out = Some(out.clone());
@@ -545,7 +562,12 @@ where
                 server_done = true;
                 drop(st);
             }
+            Message::Changes(list) if !cfg.apply_remote => {
+                st.received_changes += list.len() as u64;
+                drop(st);
+            }
             Message::Changes(list) => {
+                st.received_changes += list.len() as u64;
                 let mut ids = Vec::new();
                 for bytes in list {
                     let changes = parse_changes(&bytes).map_err(|e| {

@@ -268,9 +268,11 @@ impl SessionDoc {
         self.doc.update_diff_cursor();
         self.ops.extend(ops.iter().cloned());
         // Only this change: `save_incremental` would also carry whatever arrived since the last save.
+        // Uncompressed: automerge deflates changes over 256 bytes, which every replica would then
+        // inflate again; storage snapshots are compressed anyway.
         self.doc
             .get_last_local_change()
-            .map(|mut c| c.bytes().into_owned())
+            .map(|c| c.raw_bytes().to_vec())
             .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
     }
 
@@ -408,7 +410,7 @@ impl SessionDoc {
         self.doc
             .get_changes(heads)
             .into_iter()
-            .map(|mut c| c.bytes().into_owned())
+            .map(|c| c.raw_bytes().to_vec())
             .collect()
     }
 

@@ -21,6 +21,18 @@ pub const MAX_FRAME_BYTES: usize = 1 << 20;
 /// Most points of a stroke in progress relayed as presence.
 pub const MAX_PRESENCE_POINTS: usize = 4096;
 
+/// The WebSocket settings both sides use: bounded message, frame and write-buffer sizes, and small
+/// read buffers (tungstenite zeroes its read buffer as it grows; 128 KiB per read across hundreds of
+/// connections was a tenth of the relay's CPU).
+pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig {
+    tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
+        .max_message_size(Some(MAX_MESSAGE_BYTES))
+        .max_frame_size(Some(MAX_FRAME_BYTES))
+        .read_buffer_size(16 * 1024)
+        .write_buffer_size(16 * 1024)
+        .max_write_buffer_size(2 * MAX_MESSAGE_BYTES + (1 << 20))
+}
+
 /// Close codes the server uses (besides the standard 1000, 1001, 1009, 1011).
 pub mod close {
     /// The peer sent something that is not a valid message.

@@ -33,7 +33,6 @@ use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{mpsc, oneshot, watch};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
-use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_tungstenite::tungstenite::protocol::frame::CloseFrame;
 use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 
@@ -219,7 +218,7 @@ impl<S: LogStore> Relay<S> {
                 return refuse_http(stream, status, &why, &self.inner.stats).await;
             }
         };
-        let ws_cfg = WebSocketConfig::default()
+        let ws_cfg = crate::protocol::ws_config()
             .max_message_size(Some(cfg.max_message_bytes))
             .max_frame_size(Some(cfg.max_frame_bytes));
         let ws = match tokio::time::timeout(
@@ -310,7 +309,19 @@ impl<S: LogStore> Relay<S> {
                         break;
                     }
                     f = rx.recv() => match f {
-                        Some(f) => if outgoing.send(WireOut::Binary(f)).await.is_err() { break; },
+                        Some(f) => {
+                            // Write what is queued, then flush once: one syscall for a burst.
+                            let mut ok = outgoing.feed(WireOut::Binary(f)).await.is_ok();
+                            let mut n = 0;
+                            while ok && n < 256 {
+                                match rx.try_recv() {
+                                    Ok(f) => ok = outgoing.feed(WireOut::Binary(f)).await.is_ok(),
+                                    Err(_) => break,
+                                }
+                                n += 1;
+                            }
+                            if !ok || outgoing.flush().await.is_err() { break; }
+                        }
                         None => { let _ = outgoing.send(WireOut::Close(1000, "bye".into())).await; break; }
                     },
                 }

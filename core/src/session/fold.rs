@@ -125,6 +125,8 @@ pub struct FoldStats {
     pub refolds: usize,
     /// Accepts recomputed through the suggestion engine.
     pub recomputed_accepts: usize,
+    /// Strokes the brush could not build (they add no strips).
+    pub collapsed_strokes: usize,
 }
 
 /// The incremental fold over a growing (or merged) op list.
@@ -500,9 +502,16 @@ impl<'a> Folder<'a> {
         let OpBody::Stroke { stroke, .. } = &op.body else {
             return Err(op_error(op, "is not a stroke"));
         };
-        let strips = Arc::new(
-            stroke_strips(self.ctx.engine.head, stroke).map_err(|e| op_error(op, e.to_string()))?,
-        );
+        // A stroke the brush cannot build (an attach stroke far from the scalp) is refused when it is
+        // made (`make::stroke`); one that reaches a log anyway (from an older or foreign client)
+        // adds no strips, so every log still folds, the same way everywhere.
+        let strips = Arc::new(match stroke_strips(self.ctx.engine.head, stroke) {
+            Ok(strips) => strips,
+            Err(_) => {
+                self.stats.collapsed_strokes += 1;
+                Vec::new()
+            }
+        });
         self.derived.insert(op.id, Derived::Strips(strips.clone()));
         Ok(strips)
     }
