@@ -276,6 +276,31 @@ impl SessionDoc {
             .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
     }
 
+    /// Appends already encoded ops without checking them, as one change; returns its bytes. Only
+    /// for tests of what a relay refuses: the bytes may be anything, so this replica's decoded op
+    /// list no longer matches its document afterwards.
+    #[doc(hidden)]
+    pub fn append_unchecked(&mut self, encoded: Vec<Vec<u8>>) -> Result<Vec<u8>> {
+        if self.chunks.last().is_none_or(|c| c.1 >= CHUNK_OPS) {
+            let chunk = self
+                .doc
+                .insert_object(&self.ops_obj, self.chunks.len(), ObjType::List)?;
+            self.chunks.push((chunk, 0));
+        }
+        if let Some((chunk, len)) = self.chunks.last_mut() {
+            for bytes in encoded {
+                self.doc.insert(&*chunk, *len, ScalarValue::Bytes(bytes))?;
+                *len += 1;
+            }
+        }
+        self.doc.commit_with(CommitOptions::default().with_time(0));
+        self.doc.update_diff_cursor();
+        self.doc
+            .get_last_local_change()
+            .map(|c| c.raw_bytes().to_vec())
+            .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
+    }
+
     /// Applies changes from elsewhere (`save_incremental` output, change bytes, a whole saved
     /// document). Only inserts of decodable ops into the list are accepted; anything else is an error
     /// (the document should then be discarded and reloaded from storage).

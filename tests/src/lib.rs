@@ -5,3 +5,5 @@
 
 pub mod gltf;
 pub mod sessions;
+
+pub mod collab;
