@@ -305,6 +305,12 @@ impl<S: LogStore> Relay<S> {
                     biased;
                     c = control_rx.recv() => {
                         let (code, reason) = c.unwrap_or((1000, String::new()));
+                        // What was queued before the close (an error message saying why) goes first.
+                        while let Ok(f) = rx.try_recv() {
+                            if outgoing.feed(WireOut::Binary(f)).await.is_err() {
+                                break;
+                            }
+                        }
                         let _ = outgoing.send(WireOut::Close(code, reason)).await;
                         break;
                     }

@@ -30,33 +30,48 @@ impl Server {
             .enable_all()
             .build()?;
         let db = db.to_path_buf();
-        let addr = rt.block_on(async move {
-            let store = Store::open(&db).await?;
-            let want = addr.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 0)));
-            let mut tries = 0;
-            let listener = loop {
-                match tokio::net::TcpListener::bind(want).await {
-                    Ok(l) => break l,
-                    Err(e) if tries < 100 => {
-                        tries += 1;
-                        let _ = e;
-                        tokio::time::sleep(Duration::from_millis(20)).await;
+        // On a thread of its own, so that tests running inside a runtime can start one too.
+        let (rt, addr) = std::thread::spawn(move || {
+            let addr = rt.block_on(async move {
+                let store = Store::open(&db).await?;
+                let want = addr.unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 0)));
+                let mut tries = 0;
+                let listener = loop {
+                    match tokio::net::TcpListener::bind(want).await {
+                        Ok(l) => break l,
+                        Err(e) if tries < 100 => {
+                            tries += 1;
+                            let _ = e;
+                            tokio::time::sleep(Duration::from_millis(20)).await;
+                        }
+                        Err(e) => return Err(anyhow::Error::from(e).context("binding the relay")),
                     }
-                    Err(e) => return Err(anyhow::Error::from(e).context("binding the relay")),
-                }
-            };
-            let addr = listener.local_addr()?;
-            let relay = Relay::new(SqliteLog(store), cfg, None);
-            tokio::spawn(async move { relay.serve(listener).await });
-            Ok::<_, anyhow::Error>(addr)
-        })?;
-        Ok(Self { rt: Some(rt), addr })
+                };
+                let addr = listener.local_addr()?;
+                let relay = Relay::new(SqliteLog(store), cfg, None);
+                tokio::spawn(async move { relay.serve(listener).await });
+                Ok::<_, anyhow::Error>(addr)
+            });
+            (rt, addr)
+        })
+        .join()
+        .map_err(|_| anyhow::anyhow!("the relay thread panicked"))?;
+        Ok(Self {
+            rt: Some(rt),
+            addr: addr?,
+        })
     }
 
     /// Stops abruptly, as a crash would.
     pub fn crash(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
         if let Some(rt) = self.rt.take() {
-            rt.shutdown_timeout(Duration::from_millis(100));
+            // Dropping a runtime must happen outside any runtime.
+            let _ =
+                std::thread::spawn(move || rt.shutdown_timeout(Duration::from_millis(100))).join();
         }
     }
 
@@ -68,9 +83,7 @@ impl Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        if let Some(rt) = self.rt.take() {
-            rt.shutdown_timeout(Duration::from_millis(100));
-        }
+        self.stop();
     }
 }
 
