@@ -468,6 +468,11 @@ async fn run_loadtest(
             .await
             .map_err(|e| anyhow::anyhow!("joining: {e}"))?;
     }
+    eprintln!(
+        "loadtest: {} clients joined; sending for {} s",
+        clients.len(),
+        args.seconds
+    );
     let t0 = Instant::now();
     let mut tasks = Vec::new();
     for (s, c, id, actor, client) in &clients {
