@@ -96,6 +96,10 @@ pub struct ClientArgs {
     /// Classifier for accepts: network or baseline.
     #[arg(long, default_value = "baseline", value_parser = ["network", "baseline"])]
     pub classifier: String,
+    /// Also write the replica's automerge document here (a supervisor's copy of the whole session:
+    /// `session import` it, then `replay`).
+    #[arg(long)]
+    pub save: Option<PathBuf>,
     /// Print one JSON line.
     #[arg(long)]
     pub json: bool,
@@ -301,9 +305,13 @@ pub fn client(args: &ClientArgs) -> Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let (ops, reconnects, role) = {
-            let st = client.state();
+            let mut st = client.state();
             if let Some(f) = &st.fatal {
                 bail!("{f}");
+            }
+            if let Some(path) = &args.save {
+                std::fs::write(path, st.doc.save())
+                    .with_context(|| format!("writing {}", path.display()))?;
             }
             (
                 st.doc.ops().to_vec(),
@@ -419,7 +427,7 @@ async fn run_loadtest(
     let base = args.url.trim_end_matches('/').to_string();
     let mut sessions = Vec::new();
     for s in 0..args.sessions {
-        let id = create_session(&store, &world, "baseline", &format!("loadtest {s}")).await?;
+        let id = create_session(&store, world, "baseline", &format!("loadtest {s}")).await?;
         let mut tokens = Vec::new();
         for c in 0..args.clients {
             tokens.push(

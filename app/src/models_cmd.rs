@@ -182,11 +182,11 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     }
     let (net, meta) = load_net(args.weights.as_deref())?;
     let world = World::load(DEFAULT_SEED)?;
-    if meta.database_digest != world.digest().to_string() {
+    if meta.database_digest != world.digest() {
         eprintln!(
             "warning: the network was trained on database {} but this database is {}",
             meta.database_digest,
-            world.digest().to_string()
+            world.digest()
         );
     }
     let queries = held_out(&world.db, &world.head, args.per_count, EVAL_SEED);

@@ -2,7 +2,9 @@
 //! storage and sync together.
 
 use hairbrush_storage::{Role as StoreRole, Snapshot, Store};
-use hairbrush_sync::persist::{Grant, LogStore, Role, StoreResult, StoredChange, StoredSnapshot};
+use hairbrush_sync::persist::{
+    BatchEntry, Grant, LogStore, Role, StoreResult, StoredChange, StoredSnapshot,
+};
 
 /// A [`Store`] as the relay's log store.
 #[derive(Clone, Debug)]
@@ -36,7 +38,7 @@ impl LogStore for SqliteLog {
             .collect())
     }
 
-    async fn append_batch(&self, batch: &[(&str, &[(&[u8], i64)])]) -> StoreResult<Vec<Vec<i64>>> {
+    async fn append_batch(&self, batch: &[BatchEntry<'_>]) -> StoreResult<Vec<Vec<i64>>> {
         self.0.append_batch(batch).await.map_err(|e| e.to_string())
     }
 

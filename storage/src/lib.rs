@@ -185,6 +185,9 @@ fn now_ms() -> i64 {
         .map_or(0, |d| d.as_millis() as i64)
 }
 
+/// One session's part of a batch append: the session id and its `(change bytes, n_ops)`.
+pub type BatchEntry<'a> = (&'a str, &'a [(&'a [u8], i64)]);
+
 /// SHA-256 (hex) of a token: what the database keeps.
 pub fn hash_token(token: &str) -> String {
     Sha256::digest(token.as_bytes())
@@ -415,7 +418,7 @@ impl Store {
     /// Appends changes to several sessions' logs in one transaction (the relay's group commit);
     /// returns each session's new sequence numbers once the transaction is durable. Nothing is
     /// stored when anything is refused.
-    pub async fn append_batch(&self, batch: &[(&str, &[(&[u8], i64)])]) -> Result<Vec<Vec<i64>>> {
+    pub async fn append_batch(&self, batch: &[BatchEntry<'_>]) -> Result<Vec<Vec<i64>>> {
         for (_, changes) in batch {
             if let Some((b, _)) = changes.iter().find(|(b, _)| b.len() > MAX_CHANGE_BYTES) {
                 return Err(StorageError::Invalid {

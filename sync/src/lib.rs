@@ -32,6 +32,8 @@ use hairbrush_core::session::{ActorId, Op, SCHEMA_VERSION};
 use thiserror::Error;
 
 pub mod client;
+#[doc(hidden)]
+pub mod fuzz_checks;
 pub mod persist;
 pub mod protocol;
 pub mod relay;

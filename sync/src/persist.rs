@@ -88,7 +88,7 @@ pub trait LogStore: Send + Sync + 'static {
     /// each session's new sequence numbers once it is durable. All or nothing.
     fn append_batch(
         &self,
-        batch: &[(&str, &[(&[u8], i64)])],
+        batch: &[BatchEntry<'_>],
     ) -> impl Future<Output = StoreResult<Vec<Vec<i64>>>> + Send;
     /// Stores a snapshot.
     fn save_snapshot(
@@ -99,6 +99,9 @@ pub trait LogStore: Send + Sync + 'static {
     /// The grant of a token, or `None` when it is unknown or revoked.
     fn check_token(&self, token: &str) -> impl Future<Output = StoreResult<Option<Grant>>> + Send;
 }
+
+/// One session's part of a batch append: the session id and its `(change bytes, n_ops)`.
+pub type BatchEntry<'a> = (&'a str, &'a [(&'a [u8], i64)]);
 
 /// A session document loaded from storage, with where its log ends.
 #[derive(Debug)]

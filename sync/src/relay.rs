@@ -634,7 +634,7 @@ async fn writer_task<S: LogStore>(store: Arc<S>, mut rx: mpsc::Receiver<WriteReq
             .iter()
             .map(|r| r.changes.iter().map(|(b, n)| (b.as_slice(), *n)).collect())
             .collect();
-        let items: Vec<(&str, &[(&[u8], i64)])> = batch
+        let items: Vec<crate::persist::BatchEntry<'_>> = batch
             .iter()
             .zip(&refs)
             .map(|(r, c)| (r.session.as_str(), c.as_slice()))

@@ -406,41 +406,41 @@ async fn bad_revoked_and_foreign_tokens_are_refused_before_the_upgrade() {
     let s = setup("bad-tokens", RelayConfig::default()).await;
     let (status, body) = raw(&s.url, Some("hb_not_a_token"))
         .await
-        .err()
-        .expect("refused");
+        .map(|_| ())
+        .expect_err("refused");
     assert_eq!(status, 401);
     assert!(body.contains("invalid or revoked token"), "{body}");
-    let (status, body) = raw(&s.url, None).await.err().expect("refused");
+    let (status, body) = raw(&s.url, None).await.map(|_| ()).expect_err("refused");
     assert_eq!(status, 401);
     assert!(body.contains("no token"), "{body}");
     let other = s.url.replace(&s.session, "someothersession");
     let (status, body) = raw(&other, Some(&s.tokens[0]))
         .await
-        .err()
-        .expect("refused");
+        .map(|_| ())
+        .expect_err("refused");
     assert_eq!(status, 403);
     assert!(body.contains("not someothersession"), "{body}");
     let bad_path = s.url.replace(&s.session, "a/b");
     let (status, _) = raw(&bad_path, Some(&s.tokens[0]))
         .await
-        .err()
-        .expect("refused");
+        .map(|_| ())
+        .expect_err("refused");
     assert_eq!(status, 404);
     // Revoked: refused from then on.
     let store = Store::open(&s.db).await.expect("store");
     store.revoke_token(&s.tokens[0]).await.expect("revoke");
     let (status, _) = raw(&s.url, Some(&s.tokens[0]))
         .await
-        .err()
-        .expect("refused");
+        .map(|_| ())
+        .expect_err("refused");
     assert_eq!(status, 401);
     // The client library reports it and stops.
     let c = client(&s.url, &s.tokens[0], ActorId::for_name("ana-device")).expect("client");
     let err = c
         .wait_caught_up(Duration::from_secs(10))
         .await
-        .err()
-        .expect("refused");
+        .map(|_| ())
+        .expect_err("refused");
     assert!(err.contains("401"), "{err}");
     good_client_still_served(&s, 3).await;
 }
@@ -466,8 +466,8 @@ async fn viewers_receive_everything_but_their_changes_are_refused() {
     );
     let err = viewer
         .submit(std::slice::from_ref(&op))
-        .err()
-        .expect("refused locally");
+        .map(|_| ())
+        .expect_err("refused locally");
     assert!(err.contains("viewer"), "{err}");
     // Sent anyway, bypassing the library: refused by the server.
     let mut doc = replica(&s, ActorId::for_name("sup-device")).await;
