@@ -6,11 +6,16 @@ use crate::protocol::Message;
 use crate::{SessionDoc, parse_changes};
 use hairbrush_core::session::{ActorId, Op};
 
-/// The wire decoder never panics, and what it accepts re-encodes to an equal message.
+/// The wire decoder never panics, and what it accepts re-encodes to the same bytes (compared as bytes:
+/// a decoded presence may hold NaN, which `==` never equals; the relay refuses it afterwards).
 pub fn message(data: &[u8]) {
     if let Ok(m) = Message::decode(data) {
         match Message::decode(&m.encode()) {
-            Ok(again) => assert_eq!(again, m, "a message changed through encode/decode"),
+            Ok(again) => assert_eq!(
+                again.encode(),
+                m.encode(),
+                "a message changed through encode/decode"
+            ),
             Err(e) => panic!("an accepted message does not re-decode: {e}"),
         }
     }

@@ -113,6 +113,11 @@ fn decoders_survive_random_and_mutated_input() {
             fuzz_checks::changes(&c);
         }
     }
+    // Found by `cargo fuzz run message`: a presence with NaN coordinates round-trips as bytes.
+    fuzz_checks::message(&[
+        0x01, 0x05, 0x00, 0x01, 0x03, 0x01, 0xff, 0xe9, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff,
+        0xff, 0x00,
+    ]);
     // The unmutated seeds are accepted.
     for m in &messages {
         assert!(Message::decode(m).is_ok());
