@@ -463,3 +463,125 @@ fn partial_accept_keeps_only_the_selection() {
         scene.strips.len()
     );
 }
+
+/// Admission (what the relay checks) agrees with the fold: random ops with random references are
+/// admitted only when the fold takes them, and every admitted op folds.
+#[test]
+fn admitted_ops_always_fold_and_refused_ones_name_the_reason() {
+    use hairbrush_core::rng::SplitMix64;
+    use hairbrush_core::session::OpId;
+    use hairbrush_core::session::admit::check_op;
+    let (_, db) = world();
+    let mut folder = Folder::new(ctx(ReplayMode::TrustLog));
+    let users = ["ana", "bo"];
+    let mut makers = [
+        OpMaker::new(ActorId::for_name("a")),
+        OpMaker::new(ActorId::for_name("b")),
+    ];
+    let mut rng = SplitMix64::new(7);
+    let mut ids: Vec<OpId> = Vec::new();
+    let (mut admitted, mut refused) = (0, 0);
+    let strokes = strokes_of(db, "scalp-short-none", 2, 12);
+    for step in 0..300 {
+        let u = rng.below(2);
+        let pick_id = |rng: &mut SplitMix64| -> OpId {
+            if ids.is_empty() || rng.below(8) == 0 {
+                OpId {
+                    actor: ActorId::for_name("nobody"),
+                    seq: rng.below(5) as u64,
+                }
+            } else {
+                ids[rng.below(ids.len())]
+            }
+        };
+        let body = match rng.below(6) {
+            0 | 1 => OpBody::Stroke {
+                role: if rng.below(2) == 0 {
+                    StrokeRole::Manual
+                } else {
+                    StrokeRole::Guide
+                },
+                stroke: Stroke {
+                    brush: BrushKind::Free,
+                    mirror: rng.below(3) == 0,
+                    points: strokes[step % strokes.len()].clone(),
+                    params: BrushParams::default(),
+                },
+            },
+            2 => OpBody::Delete {
+                strips: vec![StripId {
+                    op: pick_id(&mut rng),
+                    index: rng.below(3) as u32,
+                }],
+            },
+            3 => OpBody::Deform {
+                strips: vec![StripId {
+                    op: pick_id(&mut rng),
+                    index: rng.below(3) as u32,
+                }],
+                offset: Vec3::new(0.01, 0.0, 0.0),
+                propagate: rng.below(2) == 0,
+            },
+            4 => OpBody::Undo {
+                target: pick_id(&mut rng),
+            },
+            _ => OpBody::Redo {
+                target: pick_id(&mut rng),
+            },
+        };
+        let op = makers[u].op(users[u], 0, body);
+        let ops = folder.ops();
+        let verdict = check_op(&op, |id| ops.iter().find(|o| o.id == *id).map(|o| &**o));
+        let mut all: Vec<Op> = ops.iter().map(|o| (**o).clone()).collect();
+        all.push(op.clone());
+        match verdict {
+            Ok(()) => {
+                folder.update(&all).expect("an admitted op folds");
+                ids.push(op.id);
+                admitted += 1;
+            }
+            Err(e) => {
+                assert!(matches!(e, CoreError::InvalidOp { .. }), "{e}");
+                let mut probe = Folder::fold(ctx(ReplayMode::TrustLog), &all[..all.len() - 1])
+                    .expect("prefix folds");
+                assert!(
+                    probe.push(op.clone()).is_err(),
+                    "refused but the fold takes it: {e}"
+                );
+                refused += 1;
+            }
+        }
+    }
+    assert!(
+        admitted > 100 && refused > 20,
+        "{admitted} admitted, {refused} refused"
+    );
+}
+
+/// A stroke the brush cannot build (an attach stroke far from the scalp) is refused when made, and
+/// adds no strips when it reaches a log anyway: the log still folds.
+#[test]
+fn a_collapsed_stroke_in_a_log_adds_no_strips() {
+    let far = Stroke {
+        brush: BrushKind::Attach,
+        mirror: false,
+        points: vec![Vec3::new(0.0, 30.0, 0.0), Vec3::new(0.0, 31.0, 0.0)],
+        params: BrushParams::default(),
+    };
+    assert!(
+        make::stroke(world().0, StrokeRole::Manual, far.clone()).is_err(),
+        "making it is refused"
+    );
+    let mut maker = OpMaker::new(ActorId::for_name("a"));
+    let op = maker.op(
+        "ana",
+        0,
+        OpBody::Stroke {
+            role: StrokeRole::Manual,
+            stroke: far,
+        },
+    );
+    let folder = Folder::fold(ctx(ReplayMode::TrustLog), &[op]).expect("folds");
+    assert_eq!(folder.scene().strips.len(), 0);
+    assert_eq!(folder.stats().collapsed_strokes, 1);
+}

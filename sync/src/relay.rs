@@ -305,13 +305,17 @@ impl<S: LogStore> Relay<S> {
                     biased;
                     c = control_rx.recv() => {
                         let (code, reason) = c.unwrap_or((1000, String::new()));
-                        // What was queued before the close (an error message saying why) goes first.
-                        while let Ok(f) = rx.try_recv() {
-                            if outgoing.feed(WireOut::Binary(f)).await.is_err() {
-                                break;
+                        // What was queued before the close (an error message saying why) goes
+                        // first; a peer that does not drain gets two seconds, then the socket goes.
+                        let _ = tokio::time::timeout(Duration::from_secs(2), async {
+                            while let Ok(f) = rx.try_recv() {
+                                if outgoing.feed(WireOut::Binary(f)).await.is_err() {
+                                    break;
+                                }
                             }
-                        }
-                        let _ = outgoing.send(WireOut::Close(code, reason)).await;
+                            let _ = outgoing.send(WireOut::Close(code, reason)).await;
+                        })
+                        .await;
                         break;
                     }
                     f = rx.recv() => match f {
@@ -332,14 +336,14 @@ impl<S: LogStore> Relay<S> {
                     },
                 }
             }
-            let _ = outgoing.close().await;
+            let _ = tokio::time::timeout(Duration::from_secs(2), outgoing.close()).await;
             let _ = done_tx.send(true);
         });
         let room = match self.join(&grant, peer, tx.clone(), control.clone()).await {
             Ok(room) => room,
             Err(why) => {
                 let _ = control.try_send((1011, why));
-                let _ = writer.await;
+                let _ = tokio::time::timeout(Duration::from_secs(5), writer).await;
                 return;
             }
         };
@@ -455,7 +459,14 @@ impl<S: LogStore> Relay<S> {
         }
         let _ = room.send(RoomCmd::Leave { peer }).await;
         drop(tx);
-        let _ = tokio::time::timeout(Duration::from_secs(5), writer).await;
+        let mut writer = writer;
+        if tokio::time::timeout(Duration::from_secs(5), &mut writer)
+            .await
+            .is_err()
+        {
+            // A peer whose socket never drains: drop it rather than keep the task forever.
+            writer.abort();
+        }
     }
 
     async fn join(
