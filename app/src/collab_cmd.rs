@@ -611,33 +611,34 @@ async fn play_load(
         if due > now {
             tokio::time::sleep(due - now).await;
         }
-        let action = random_action(&own, &world.db, &mut rng, user, &mix);
-        let body = match action {
-            // The local fold below builds the stroke's strips anyway: skip make's own check.
-            hairbrush_core::session::Action::Stroke {
-                role,
-                brush,
-                mirror,
-                points,
-                params,
-            } => OpBody::Stroke {
-                role,
-                stroke: hairbrush_core::brush::Stroke {
+        // Making an op folds it (an accept runs a whole suggestion): off the async workers, so that
+        // the other clients' sockets are not held up behind it.
+        let made = tokio::task::block_in_place(|| {
+            let action = random_action(&own, &world.db, &mut rng, user, &mix);
+            let body = match action {
+                // The local fold below builds the stroke's strips anyway: skip make's own check.
+                hairbrush_core::session::Action::Stroke {
+                    role,
                     brush,
                     mirror,
                     points,
                     params,
+                } => OpBody::Stroke {
+                    role,
+                    stroke: hairbrush_core::brush::Stroke {
+                        brush,
+                        mirror,
+                        points,
+                        params,
+                    },
                 },
-            },
-            other => match other.make(&own, &NearestStripBaseline, user) {
-                Ok(b) => b,
-                Err(_) => continue,
-            },
-        };
-        let op = maker.op(user, now_ms(), body);
-        if own.push(op.clone()).is_err() {
-            continue;
-        }
+                other => other.make(&own, &NearestStripBaseline, user).ok()?,
+            };
+            let op = maker.op(user, now_ms(), body);
+            own.push(op.clone()).ok()?;
+            Some(op)
+        });
+        let Some(op) = made else { continue };
         if let Ok(mut l) = lat.lock() {
             l.sent.insert(op.id, Instant::now());
         }

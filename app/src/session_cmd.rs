@@ -211,6 +211,8 @@ pub async fn maybe_snapshot(
 
 /// Loads a session from storage (see [`hairbrush_sync::persist::load_session`]).
 pub async fn load_session(store: &Store, session: &str, actor: ActorId) -> Result<LoadedSession> {
+    // An unknown id gets the store's own "unknown session" error, not an empty log.
+    store.session(session).await?;
     hairbrush_sync::persist::load_session(
         &crate::store_log::SqliteLog(store.clone()),
         session,
