@@ -483,11 +483,10 @@ async fn run_loadtest(
     );
     let t0 = Instant::now();
     let mut tasks = Vec::new();
-    for (s, c, id, actor, client) in &clients {
+    for (s, c, _, actor, client) in &clients {
         let (client, actor, lat) = (client.clone(), *actor, lat.clone());
         let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
         let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
-        let _ = id;
         let replica = *c < replicas;
         tasks.push(tokio::spawn(async move {
             if replica {

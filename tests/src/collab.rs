@@ -39,9 +39,9 @@ impl Server {
                 let listener = loop {
                     match tokio::net::TcpListener::bind(want).await {
                         Ok(l) => break l,
-                        Err(e) if tries < 100 => {
+                        // The port of a crashed relay may take a moment to be free again.
+                        Err(_) if tries < 100 => {
                             tries += 1;
-                            let _ = e;
                             tokio::time::sleep(Duration::from_millis(20)).await;
                         }
                         Err(e) => return Err(anyhow::Error::from(e).context("binding the relay")),

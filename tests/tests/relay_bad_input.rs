@@ -376,13 +376,13 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
     assert!(error.contains("corrupt change"), "{error}");
     // A change that depends on something the server never saw.
     let mut doc = replica(&s, ana).await;
-    let first = doc
-        .append_unchecked(vec![
-            stroke_op(1, "ana", ana, stroke_body(line.clone()))
-                .encode()
-                .expect("encode"),
-        ])
-        .expect("change");
+    // The first change is never sent: the second depends on it.
+    doc.append_unchecked(vec![
+        stroke_op(1, "ana", ana, stroke_body(line.clone()))
+            .encode()
+            .expect("encode"),
+    ])
+    .expect("change");
     let second = doc
         .append_unchecked(vec![
             stroke_op(2, "ana", ana, stroke_body(line.clone()))
@@ -390,7 +390,6 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
                 .expect("encode"),
         ])
         .expect("change");
-    let _ = first;
     let (error, code, _) = refusal(&s, 0, second).await;
     assert_eq!(code, close::REFUSED);
     assert!(error.contains("depends on change"), "{error}");
