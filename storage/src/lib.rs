@@ -430,57 +430,100 @@ impl Store {
         let err = self.db_error("append changes");
         let mut tx: Transaction<'_, Sqlite> = self.pool.begin().await.map_err(&err)?;
         let stored_ms = now_ms();
-        let mut out = Vec::with_capacity(batch.len());
-        for (session, changes) in batch {
-            let last: i64 =
-                sqlx::query("SELECT COALESCE(MAX(seq), 0) FROM changes WHERE session_id = ?")
-                    .bind(*session)
-                    .fetch_one(&mut *tx)
-                    .await
-                    .and_then(|r| r.try_get(0))
-                    .map_err(&err)?;
-            if last == 0 {
-                let exists = sqlx::query("SELECT 1 FROM sessions WHERE id = ?")
-                    .bind(*session)
-                    .fetch_optional(&mut *tx)
-                    .await
-                    .map_err(&err)?;
-                if exists.is_none() {
-                    return Err(StorageError::NotFound {
-                        what: "session",
-                        id: session.to_string(),
-                    });
+        // Few statements per transaction, whatever the number of sessions: each statement is a
+        // round trip to sqlx's SQLite thread. One query for the sessions' last seqs, one for the
+        // existence of sessions without changes, then many rows per insert.
+        let distinct: Vec<&str> = batch
+            .iter()
+            .map(|(s, _)| *s)
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let mut last: std::collections::BTreeMap<&str, i64> = std::collections::BTreeMap::new();
+        let placeholders = |n: usize| vec!["?"; n].join(", ");
+        for group in distinct.chunks(500) {
+            let sql = format!(
+                "SELECT session_id, MAX(seq) FROM changes WHERE session_id IN ({}) GROUP BY session_id",
+                placeholders(group.len())
+            );
+            // Only placeholders are added to the text; every value is bound.
+            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for s in group {
+                q = q.bind(*s);
+            }
+            for row in q.fetch_all(&mut *tx).await.map_err(&err)? {
+                let id: String = row.try_get(0).map_err(&err)?;
+                let max: i64 = row.try_get(1).map_err(&err)?;
+                if let Some(s) = group.iter().find(|s| **s == id) {
+                    last.insert(s, max);
                 }
             }
-            // Many rows per statement: each statement is a round trip to sqlx's SQLite thread.
-            const ROWS: usize = 512;
-            let mut seqs = Vec::with_capacity(changes.len());
-            for (c, rows) in changes.chunks(ROWS).enumerate() {
-                let mut sql = String::from(
-                    "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES ",
+            let fresh: Vec<&str> = group
+                .iter()
+                .copied()
+                .filter(|s| !last.contains_key(s))
+                .collect();
+            if !fresh.is_empty() {
+                let sql = format!(
+                    "SELECT id FROM sessions WHERE id IN ({})",
+                    placeholders(fresh.len())
                 );
-                for k in 0..rows.len() {
-                    sql.push_str(if k == 0 {
-                        "(?, ?, ?, ?, ?)"
-                    } else {
-                        ", (?, ?, ?, ?, ?)"
-                    });
-                }
-                // Only placeholders are added to the text; every value is bound.
                 let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-                for (k, (bytes, n_ops)) in rows.iter().enumerate() {
-                    let seq = last + 1 + (c * ROWS + k) as i64;
-                    q = q
-                        .bind(*session)
-                        .bind(seq)
-                        .bind(*n_ops)
-                        .bind(*bytes)
-                        .bind(stored_ms);
-                    seqs.push(seq);
+                for s in &fresh {
+                    q = q.bind(*s);
                 }
-                q.execute(&mut *tx).await.map_err(&err)?;
+                let found: Vec<String> = q
+                    .fetch_all(&mut *tx)
+                    .await
+                    .map_err(&err)?
+                    .iter()
+                    .filter_map(|r| r.try_get(0).ok())
+                    .collect();
+                for s in fresh {
+                    if !found.iter().any(|f| f == s) {
+                        return Err(StorageError::NotFound {
+                            what: "session",
+                            id: s.to_string(),
+                        });
+                    }
+                    last.insert(s, 0);
+                }
+            }
+        }
+        let mut out = Vec::with_capacity(batch.len());
+        let mut rows: Vec<(&str, i64, i64, &[u8])> = Vec::new();
+        for (session, changes) in batch {
+            let mut seqs = Vec::with_capacity(changes.len());
+            let seq = last.entry(session).or_insert(0);
+            for (bytes, n_ops) in changes.iter() {
+                *seq += 1;
+                seqs.push(*seq);
+                rows.push((session, *seq, *n_ops, bytes));
             }
             out.push(seqs);
+        }
+        const ROWS: usize = 512;
+        for chunk in rows.chunks(ROWS) {
+            let mut sql = String::from(
+                "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES ",
+            );
+            for k in 0..chunk.len() {
+                sql.push_str(if k == 0 {
+                    "(?, ?, ?, ?, ?)"
+                } else {
+                    ", (?, ?, ?, ?, ?)"
+                });
+            }
+            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+            for (session, seq, n_ops, bytes) in chunk {
+                q = q
+                    .bind(*session)
+                    .bind(*seq)
+                    .bind(*n_ops)
+                    .bind(*bytes)
+                    .bind(stored_ms);
+            }
+            q.execute(&mut *tx).await.map_err(&err)?;
         }
         tx.commit().await.map_err(&err)?;
         Ok(out)

@@ -140,3 +140,53 @@ async fn a_damaged_database_file_is_a_clear_error() {
     let err = Store::open(&path).await.expect_err("garbage");
     assert!(err.to_string().contains("hb.sqlite"), "{err}");
 }
+
+#[tokio::test]
+async fn a_batch_across_sessions_is_one_transaction_with_per_session_seqs() {
+    let path = temp_db("batch");
+    let store = Store::open(&path).await.expect("opens");
+    let a = store.create_session("a").await.expect("session").id;
+    let b = store.create_session("b").await.expect("session").id;
+    store
+        .append_changes(&a, &[(b"a1", 1)])
+        .await
+        .expect("append");
+    let first: &[(&[u8], i64)] = &[(b"a2", 1), (b"a3", 2)];
+    let second: &[(&[u8], i64)] = &[(b"b1", 1)];
+    let third: &[(&[u8], i64)] = &[(b"a4", 1)];
+    let seqs = store
+        .append_batch(&[(&a, first), (&b, second), (&a, third)])
+        .await
+        .expect("batch");
+    assert_eq!(seqs, vec![vec![2, 3], vec![1], vec![4]]);
+    let bytes = |s: &str| {
+        let store = store.clone();
+        let s = s.to_string();
+        async move {
+            store
+                .changes_after(&s, 0)
+                .await
+                .expect("changes")
+                .into_iter()
+                .map(|c| (c.seq, c.bytes))
+                .collect::<Vec<_>>()
+        }
+    };
+    assert_eq!(
+        bytes(&a).await,
+        vec![
+            (1, b"a1".to_vec()),
+            (2, b"a2".to_vec()),
+            (3, b"a3".to_vec()),
+            (4, b"a4".to_vec())
+        ]
+    );
+    assert_eq!(bytes(&b).await, vec![(1, b"b1".to_vec())]);
+    // An unknown session anywhere in the batch: nothing of the batch is stored.
+    let err = store
+        .append_batch(&[(&a, third), ("nosuch", second)])
+        .await
+        .expect_err("refused");
+    assert!(matches!(err, StorageError::NotFound { .. }), "{err}");
+    assert_eq!(bytes(&a).await.len(), 4);
+}
