@@ -57,7 +57,7 @@ fn bench(c: &mut Criterion) {
                 // Fresh changes only (a known change is skipped cheaply): reload the replica at size
                 // n, apply up to the pool's size, scale to `iters`.
                 let mut replica = SessionDoc::load(&base, bo).expect("load");
-                let k = (iters as usize).min(next.len());
+                let k = (iters as usize).clamp(1, next.len());
                 let t = std::time::Instant::now();
                 for ch in &next[..k] {
                     let parsed = parse_changes(ch).expect("parse");
