@@ -501,7 +501,11 @@ where
                 let why = format!("the server closed the connection ({code}): {reason}");
                 let fatal = matches!(
                     code,
-                    close::FORBIDDEN | close::REFUSED | close::INVALID_MESSAGE | 1003
+                    close::FORBIDDEN
+                        | close::REFUSED
+                        | close::INVALID_MESSAGE
+                        | close::REVOKED
+                        | 1003
                 );
                 return Err(if fatal {
                     Failure::Fatal(why)

@@ -37,6 +37,8 @@ pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig 
 pub mod close {
     /// The peer sent something that is not a valid message.
     pub const INVALID_MESSAGE: u16 = 4000;
+    /// The connection's token was revoked.
+    pub const REVOKED: u16 = 4001;
     /// The peer's role does not allow what it tried (a viewer writing).
     pub const FORBIDDEN: u16 = 4003;
     /// The peer sent more than its rate limit allows.

@@ -59,6 +59,8 @@ pub struct RelayConfig {
     pub presence_per_s: f64,
     /// A connection silent this long is closed.
     pub idle_timeout: Duration,
+    /// How often a live connection's token is checked again (a revoked token closes it).
+    pub token_recheck: Duration,
     /// The HTTP request must arrive within this.
     pub handshake_timeout: Duration,
     /// A room with no peers is unloaded after this.
@@ -79,6 +81,7 @@ impl Default for RelayConfig {
             burst_bytes: 32.0 * 1024.0 * 1024.0,
             presence_per_s: 60.0,
             idle_timeout: Duration::from_secs(60),
+            token_recheck: Duration::from_secs(10),
             handshake_timeout: Duration::from_secs(10),
             room_idle: Duration::from_secs(30),
             max_changes_per_message: 1024,
@@ -256,7 +259,8 @@ impl<S: LogStore> Relay<S> {
                 })),
             })
         });
-        self.connection(grant, Box::pin(incoming), Box::pin(outgoing))
+        let token = head.token.clone();
+        self.connection_with_token(grant, token, Box::pin(incoming), Box::pin(outgoing))
             .await;
     }
 
@@ -289,8 +293,24 @@ impl<S: LogStore> Relay<S> {
 
     /// Serves one authorized peer over any transport: joins its room, then relays until either side
     /// closes.
-    pub async fn connection<I, O>(&self, grant: Grant, mut incoming: I, mut outgoing: O)
+    pub async fn connection<I, O>(&self, grant: Grant, incoming: I, outgoing: O)
     where
+        I: Stream<Item = Result<WireIn, String>> + Unpin + Send,
+        O: Sink<WireOut> + Unpin + Send + 'static,
+    {
+        self.connection_with_token(grant, None, incoming, outgoing)
+            .await
+    }
+
+    /// [`Self::connection`], checking `token` again every [`RelayConfig::token_recheck`]: once it
+    /// is revoked the connection closes with [`close::REVOKED`].
+    pub async fn connection_with_token<I, O>(
+        &self,
+        grant: Grant,
+        token: Option<String>,
+        mut incoming: I,
+        mut outgoing: O,
+    ) where
         I: Stream<Item = Result<WireIn, String>> + Unpin + Send,
         O: Sink<WireOut> + Unpin + Send + 'static,
     {
@@ -352,11 +372,34 @@ impl<S: LogStore> Relay<S> {
         let shut = |code: u16, why: String| {
             let _ = control.try_send((code, why));
         };
+        let mut recheck = tokio::time::interval(cfg.token_recheck);
+        recheck.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        recheck.tick().await;
+        let idle = tokio::time::sleep(cfg.idle_timeout);
+        tokio::pin!(idle);
         loop {
             let next = tokio::select! {
                 _ = done_rx.changed() => break,
-                n = tokio::time::timeout(cfg.idle_timeout, incoming.next()) => n,
+                _ = recheck.tick(), if token.is_some() => {
+                    let still = match token.as_deref() {
+                        Some(t) => self.inner.store.check_token(t).await,
+                        None => continue,
+                    };
+                    match still {
+                        Ok(Some(g)) if g.session == grant.session => continue,
+                        Ok(_) => {
+                            shut(close::REVOKED, "the token was revoked".into());
+                            break;
+                        }
+                        // Storage trouble is not a revocation: check again at the next tick.
+                        Err(_) => continue,
+                    }
+                }
+                _ = &mut idle => Err(()),
+                n = incoming.next() => Ok(n),
             };
+            idle.as_mut()
+                .reset(tokio::time::Instant::now() + cfg.idle_timeout);
             let bytes = match next {
                 Err(_) => {
                     shut(

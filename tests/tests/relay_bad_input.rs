@@ -1,6 +1,6 @@
 //! The relay under bad input: garbage frames, text frames, oversized messages, invalid automerge
-//! bytes, NaN/∞ and giant strokes, forged ops, bad and revoked tokens, viewer writes, a flood and a
-//! client that stops reading. Each gets a clear error (an HTTP refusal before the upgrade, or an
+//! bytes, NaN/∞ and giant strokes, forged ops, bad and revoked tokens (a live connection whose
+//! token is revoked is closed), viewer writes, a flood and a client that stops reading. Each gets a clear error (an HTTP refusal before the upgrade, or an
 //! error message and a close code with a reason), nothing refused is stored, and the server keeps
 //! serving a well-behaved client of the same session throughout.
 
@@ -402,7 +402,13 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_revoked_and_foreign_tokens_are_refused_before_the_upgrade() {
-    let s = setup("bad-tokens", RelayConfig::default()).await;
+    let cfg = RelayConfig {
+        token_recheck: Duration::from_millis(200),
+        ..RelayConfig::default()
+    };
+    let s = setup("bad-tokens", cfg).await;
+    // Connected before the revocation below: closed once the token is checked again.
+    let mut live = raw(&s.url, Some(&s.tokens[0])).await.expect("connects");
     let (status, body) = raw(&s.url, Some("hb_not_a_token"))
         .await
         .map(|_| ())
@@ -428,6 +434,10 @@ async fn bad_revoked_and_foreign_tokens_are_refused_before_the_upgrade() {
     // Revoked: refused from then on.
     let store = Store::open(&s.db).await.expect("store");
     store.revoke_token(&s.tokens[0]).await.expect("revoke");
+    let (_, closed) = until_close(&mut live).await;
+    let (code, reason) = closed.expect("the live connection is closed");
+    assert_eq!(code, close::REVOKED, "{reason}");
+    assert!(reason.contains("revoked"), "{reason}");
     let (status, _) = raw(&s.url, Some(&s.tokens[0]))
         .await
         .map(|_| ())
