@@ -479,9 +479,97 @@ fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
             Ok(()) => println!("rendered {}", out.join("demo-session.png").display()),
             Err(e) => println!("session picture skipped: {e:#}"),
         }
+        demo_live(world, &store, &script, &network).await?;
         store.close().await;
         Ok(())
     })
+}
+
+/// The demo's live part: the same script played by two editors at once through a relay on
+/// 127.0.0.1 (each plays their own steps as soon as they have caught up), then a supervisor joins
+/// read-only; both editors, the supervisor and a replay from storage must agree on the mesh.
+async fn demo_live(
+    world: &World,
+    store: &hairbrush_storage::Store,
+    script: &hairbrush_core::session::Script,
+    network: &hairbrush_models::classifier::PairNet,
+) -> Result<()> {
+    use crate::collab_cmd::play_part;
+    use crate::session_cmd::{create_session, load_session, system_actor};
+    use hairbrush_core::session::{FoldContext, Folder, ReplayMode};
+    use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
+    use hairbrush_storage::Role;
+    use hairbrush_sync::relay::{Relay, RelayConfig};
+    use std::time::Duration;
+    let id = create_session(store, world, &network.name(), "demo, live").await?;
+    let ana = store.issue_token(&id, "ana", Role::Editor).await?;
+    let bo = store.issue_token(&id, "bo", Role::Editor).await?;
+    let sup = store.issue_token(&id, "supervisor", Role::Viewer).await?;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let url = format!("ws://{}/{id}", listener.local_addr()?);
+    let relay = Relay::new(
+        crate::store_log::SqliteLog(store.clone()),
+        RelayConfig::default(),
+        None,
+    );
+    let server = tokio::spawn(async move { relay.serve(listener).await });
+    let t0 = Instant::now();
+    let (settle, timeout) = (Duration::from_millis(300), Duration::from_secs(60));
+    let (a, b) = tokio::join!(
+        play_part(
+            world,
+            &url,
+            &ana,
+            Some("ana"),
+            Some((script, "ana")),
+            network,
+            settle,
+            timeout,
+            None
+        ),
+        play_part(
+            world,
+            &url,
+            &bo,
+            Some("bo"),
+            Some((script, "bo")),
+            network,
+            settle,
+            timeout,
+            None
+        ),
+    );
+    let (a, b) = (a?, b?);
+    let v = play_part(
+        world, &url, &sup, None, None, network, settle, timeout, None,
+    )
+    .await?;
+    let live_s = t0.elapsed().as_secs_f64();
+    server.abort();
+    let loaded = load_session(store, &id, system_actor()).await?;
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let digest = world.digest().to_string();
+    let folder = Folder::fold(
+        FoldContext {
+            engine: &engine,
+            database: &digest,
+            mode: ReplayMode::Recompute,
+        },
+        loaded.doc.ops(),
+    )?;
+    let hash = serde_json::json!(folder.scene().mesh(engine.config.n_cross)?.digest_hex());
+    for (who, r) in [("ana", &a), ("bo", &b), ("the supervisor", &v)] {
+        if r["mesh_hash"] != hash {
+            anyhow::bail!("{who}'s replica differs from the stored session: {r}");
+        }
+    }
+    println!(
+        "live: ana and bo played the script at once through the relay at {url} in {live_s:.1} s; \
+         {} ops; both editors, the supervisor and the replay from storage agree (mesh {})",
+        loaded.doc.ops().len(),
+        hash.as_str().map_or("", |h| &h[..16]),
+    );
+    Ok(())
 }
 
 /// The demo's second half: a suggestion for drawn guides, and pictures where rendering works.

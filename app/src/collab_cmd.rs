@@ -263,80 +263,109 @@ pub fn client(args: &ClientArgs) -> Result<()> {
         (None, u) => u.clone(),
     };
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
+    let classifier = classifier(&args.classifier)?;
     let rt = runtime()?;
-    let summary = rt.block_on(async {
-        let actor = match &user {
-            Some(u) => crate::session_cmd::actor_for_user(u),
-            None => ActorId::for_name(&format!("observer:{}:{}", std::process::id(), now_ms())),
-        };
-        let client = Client::connect(ClientConfig::new(&args.url, &args.token, actor), None)?;
-        let timeout = Duration::from_secs(args.timeout);
-        client
-            .wait_caught_up(timeout)
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
-        let digest = world.digest().to_string();
-        let mut played = 0usize;
-        if let (Some(script), Some(user)) = (&script, &user) {
-            let classifier = classifier(&args.classifier)?;
-            let ops: Vec<Op> = client.state().doc.ops().to_vec();
-            let mut folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
-            let mut maker = OpMaker::resume(actor, &ops);
-            for (i, step) in script.ops.iter().enumerate() {
-                if &step.user != user {
-                    continue;
-                }
-                let ops: Vec<Op> = client.state().doc.ops().to_vec();
-                folder.update(&ops)?;
-                let body = step
-                    .action
-                    .make(&folder, classifier.as_ref(), user)
-                    .with_context(|| format!("script step {i}"))?;
-                let op = maker.op(user, now_ms(), body);
-                client
-                    .submit(std::slice::from_ref(&op))
-                    .map_err(|e| anyhow::anyhow!("script step {i}: {e}"))?;
-                played += 1;
-            }
-        }
-        client
-            .wait_quiet(Duration::from_millis(args.settle), timeout)
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let (ops, reconnects, role) = {
-            let mut st = client.state();
-            if let Some(f) = &st.fatal {
-                bail!("{f}");
-            }
-            if let Some(path) = &args.save {
-                std::fs::write(path, st.doc.save())
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
-            (
-                st.doc.ops().to_vec(),
-                st.reconnects.saturating_sub(1),
-                st.role.clone(),
-            )
-        };
-        client.close().await;
-        let folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
-        let mesh = folder.scene().mesh(engine.config.n_cross)?;
-        Ok::<_, anyhow::Error>(json!({
-            "n_ops": ops.len(),
-            "mesh_hash": mesh.digest_hex(),
-            "played": played,
-            "n_strips": folder.scene().strips.len(),
-            "role": role,
-            "reconnects": reconnects,
-        }))
-    })?;
+    let part = match (&script, &user) {
+        (Some(s), Some(u)) => Some((s, u.as_str())),
+        _ => None,
+    };
+    let summary = rt.block_on(play_part(
+        &world,
+        &args.url,
+        &args.token,
+        user.as_deref(),
+        part,
+        classifier.as_ref(),
+        Duration::from_millis(args.settle),
+        Duration::from_secs(args.timeout),
+        args.save.as_deref(),
+    ))?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
     Ok(())
+}
+
+/// One replica's part of a session: connect, catch up, play `part` (a script and the user whose
+/// steps to play) if given, wait until the session was quiet for `settle`, fold. Returns the
+/// `client` command's summary (`n_ops`, `mesh_hash`, `played`, `n_strips`, `role`, `reconnects`).
+#[allow(clippy::too_many_arguments)]
+pub async fn play_part(
+    world: &World,
+    url: &str,
+    token: &str,
+    user: Option<&str>,
+    part: Option<(&Script, &str)>,
+    classifier: &dyn hairbrush_core::suggest::StyleClassifier,
+    settle: Duration,
+    timeout: Duration,
+    save: Option<&std::path::Path>,
+) -> Result<serde_json::Value> {
+    let actor = match user {
+        Some(u) => crate::session_cmd::actor_for_user(u),
+        None => ActorId::for_name(&format!("observer:{}:{}", std::process::id(), now_ms())),
+    };
+    let client = Client::connect(ClientConfig::new(url, token, actor), None)?;
+    client
+        .wait_caught_up(timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let digest = world.digest().to_string();
+    let mut played = 0usize;
+    if let Some((script, user)) = part {
+        let ops: Vec<Op> = client.state().doc.ops().to_vec();
+        let mut folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
+        let mut maker = OpMaker::resume(actor, &ops);
+        for (i, step) in script.ops.iter().enumerate() {
+            if step.user != user {
+                continue;
+            }
+            let ops: Vec<Op> = client.state().doc.ops().to_vec();
+            folder.update(&ops)?;
+            let body = step
+                .action
+                .make(&folder, classifier, user)
+                .with_context(|| format!("script step {i}"))?;
+            let op = maker.op(user, now_ms(), body);
+            client
+                .submit(std::slice::from_ref(&op))
+                .map_err(|e| anyhow::anyhow!("script step {i}: {e}"))?;
+            played += 1;
+        }
+    }
+    client
+        .wait_quiet(settle, timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (ops, reconnects, role) = {
+        let mut st = client.state();
+        if let Some(f) = &st.fatal {
+            bail!("{f}");
+        }
+        if let Some(path) = save {
+            std::fs::write(path, st.doc.save())
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        (
+            st.doc.ops().to_vec(),
+            st.reconnects.saturating_sub(1),
+            st.role.clone(),
+        )
+    };
+    client.close().await;
+    let folder = Folder::fold(fold_ctx(&engine, &digest), &ops)?;
+    let mesh = folder.scene().mesh(engine.config.n_cross)?;
+    Ok(json!({
+        "n_ops": ops.len(),
+        "mesh_hash": mesh.digest_hex(),
+        "played": played,
+        "n_strips": folder.scene().strips.len(),
+        "role": role,
+        "reconnects": reconnects,
+    }))
 }
 
 /// The op id as the load test reports it: `SESSION:ACTOR(32 hex):SEQ`.
