@@ -423,7 +423,7 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
 /// storage, exported as .glb and as its automerge log, and rendered where rendering works.
 fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
     use crate::session_cmd::{create_session, load_session, play_script, system_actor};
-    use hairbrush_core::session::{FoldContext, Folder, ReplayMode, Script};
+    use hairbrush_core::session::Script;
     use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
     let db_path = out.join("demo.sqlite");
     for suffix in ["", "-wal", "-shm"] {
@@ -448,14 +448,7 @@ fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
         let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
         let digest = world.digest().to_string();
         let t0 = Instant::now();
-        let folder = Folder::fold(
-            FoldContext {
-                engine: &engine,
-                database: &digest,
-                mode: ReplayMode::Recompute,
-            },
-            loaded.doc.ops(),
-        )?;
+        let folder = recompute(&engine, &digest, loaded.doc.ops())?;
         let replay_ms = t0.elapsed().as_secs_f64() * 1e3;
         let hash = folder.scene().mesh(engine.config.n_cross)?.digest_hex();
         if played["mesh_hash"] != serde_json::json!(hash) {
@@ -485,6 +478,23 @@ fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
     })
 }
 
+/// A replay that recomputes every accept.
+fn recompute<'a>(
+    engine: &'a hairbrush_core::suggest::Engine<'a>,
+    digest: &'a str,
+    ops: &[hairbrush_core::session::Op],
+) -> Result<hairbrush_core::session::Folder<'a>> {
+    use hairbrush_core::session::{FoldContext, Folder, ReplayMode};
+    Ok(Folder::fold(
+        FoldContext {
+            engine,
+            database: digest,
+            mode: ReplayMode::Recompute,
+        },
+        ops,
+    )?)
+}
+
 /// The demo's live part: the same script played by two editors at once through a relay on
 /// 127.0.0.1 (each plays their own steps as soon as they have caught up), then a supervisor joins
 /// read-only; both editors, the supervisor and a replay from storage must agree on the mesh.
@@ -496,7 +506,6 @@ async fn demo_live(
 ) -> Result<()> {
     use crate::collab_cmd::play_part;
     use crate::session_cmd::{create_session, load_session, system_actor};
-    use hairbrush_core::session::{FoldContext, Folder, ReplayMode};
     use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
     use hairbrush_storage::Role;
     use hairbrush_sync::relay::{Relay, RelayConfig};
@@ -549,14 +558,7 @@ async fn demo_live(
     let loaded = load_session(store, &id, system_actor()).await?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
     let digest = world.digest().to_string();
-    let folder = Folder::fold(
-        FoldContext {
-            engine: &engine,
-            database: &digest,
-            mode: ReplayMode::Recompute,
-        },
-        loaded.doc.ops(),
-    )?;
+    let folder = recompute(&engine, &digest, loaded.doc.ops())?;
     let hash = serde_json::json!(folder.scene().mesh(engine.config.n_cross)?.digest_hex());
     for (who, r) in [("ana", &a), ("bo", &b), ("the supervisor", &v)] {
         if r["mesh_hash"] != hash {
