@@ -609,6 +609,49 @@ async fn run_loadtest(
     }))
 }
 
+/// A load-test client's clock: `rate` slots a second for `seconds`, the phase spread over one period
+/// by the seed so that clients do not send in lockstep.
+struct Pace {
+    start: Instant,
+    period: Duration,
+    k: usize,
+    n: usize,
+}
+
+impl Pace {
+    fn new(rate: f64, seconds: f64, seed: u64) -> Self {
+        let period = Duration::from_secs_f64(1.0 / rate);
+        Self {
+            start: Instant::now() + period.mul_f64(f64::from((seed % 1000) as u32) / 1000.0),
+            period,
+            k: 0,
+            n: (rate * seconds).round() as usize,
+        }
+    }
+
+    /// Waits for the next slot; `false` once all are used.
+    async fn next(&mut self) -> bool {
+        if self.k == self.n {
+            return false;
+        }
+        let due = self.start + self.period.mul_f64(self.k as f64);
+        self.k += 1;
+        let now = Instant::now();
+        if due > now {
+            tokio::time::sleep(due - now).await;
+        }
+        true
+    }
+}
+
+/// Notes when an op leaves (for the latency of its arrival elsewhere) and submits it.
+fn send_timed(client: &Client, lat: &Mutex<Latencies>, op: &Op) -> Result<(), String> {
+    if let Ok(mut l) = lat.lock() {
+        l.sent.insert(op.id, Instant::now());
+    }
+    client.submit(std::slice::from_ref(op)).map(|_| ())
+}
+
 /// One load-test client: a realistic mix at `rate` ops/s for `seconds`, made against the client's
 /// own ops (folded locally) so that every op is valid whatever the others do.
 #[allow(clippy::too_many_arguments)]
@@ -628,17 +671,9 @@ async fn play_load(
     let mut maker = OpMaker::resume(actor, client.state().doc.ops());
     let mut rng = SplitMix64::new(seed);
     let mix = loadtest_mix();
-    let period = Duration::from_secs_f64(1.0 / rate);
-    // Spread the clients' phases over one period.
-    let start = Instant::now() + period.mul_f64(f64::from((seed % 1000) as u32) / 1000.0);
-    let n = (rate * seconds).round() as usize;
+    let mut pace = Pace::new(rate, seconds, seed);
     let mut sent = 0;
-    for k in 0..n {
-        let due = start + period.mul_f64(k as f64);
-        let now = Instant::now();
-        if due > now {
-            tokio::time::sleep(due - now).await;
-        }
+    while pace.next().await {
         // Making an op folds it (an accept runs a whole suggestion): off the async workers, so that
         // the other clients' sockets are not held up behind it.
         let made = tokio::task::block_in_place(|| {
@@ -667,10 +702,7 @@ async fn play_load(
             Some(op)
         });
         let Some(op) = made else { continue };
-        if let Ok(mut l) = lat.lock() {
-            l.sent.insert(op.id, Instant::now());
-        }
-        client.submit(std::slice::from_ref(&op))?;
+        send_timed(client, lat, &op)?;
         sent += 1;
     }
     Ok(sent)
@@ -698,16 +730,9 @@ async fn play_light(
     let mut manual: Vec<OpId> = Vec::new();
     let mut mine: Vec<OpId> = Vec::new();
     let mut undone: Vec<OpId> = Vec::new();
-    let period = Duration::from_secs_f64(1.0 / rate);
-    let start = Instant::now() + period.mul_f64(f64::from((seed % 1000) as u32) / 1000.0);
-    let n = (rate * seconds).round() as usize;
+    let mut pace = Pace::new(rate, seconds, seed);
     let mut sent = 0;
-    for k in 0..n {
-        let due = start + period.mul_f64(k as f64);
-        let now = Instant::now();
-        if due > now {
-            tokio::time::sleep(due - now).await;
-        }
+    while pace.next().await {
         let pick = rng.below(100);
         let body = if pick < 46 || (pick < 73 && manual.is_empty()) {
             OpBody::Stroke {
@@ -777,10 +802,7 @@ async fn play_light(
         if op.body.undo_redo_target().is_none() {
             mine.push(op.id);
         }
-        if let Ok(mut l) = lat.lock() {
-            l.sent.insert(op.id, Instant::now());
-        }
-        client.submit(std::slice::from_ref(&op))?;
+        send_timed(client, lat, &op)?;
         sent += 1;
     }
     Ok(sent)

@@ -4,7 +4,7 @@
 //! kill -9 of the server during a `loadtest` loses no acknowledged op (`loadtest-verify`).
 
 mod common;
-use common::{hairbrush, temp_dir};
+use common::{hairbrush, last_line, temp_dir};
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -15,19 +15,6 @@ const DEMO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/sessions/demo.json
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_hairbrush"))
-}
-
-fn stdout_last(out: &std::process::Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .last()
-        .unwrap_or_default()
-        .to_string()
 }
 
 /// Starts `serve` on `listen`; returns the process and its URL (from its first line).
@@ -58,7 +45,7 @@ fn serve(db: &Path, listen: &str) -> (Child, String) {
 }
 
 fn token(db: &Path, session: &str, user: &str, role: &str) -> String {
-    stdout_last(&hairbrush(&[
+    last_line(&hairbrush(&[
         "token",
         "issue",
         "--db",
@@ -77,7 +64,7 @@ fn editors_and_a_viewer_converge_with_the_replay_and_refusals_are_clear() {
     let dir = temp_dir("relay-clients");
     let db = dir.join("r.sqlite");
     let dbs = db.to_str().expect("utf-8");
-    let session = stdout_last(&hairbrush(&["session", "new", "--db", dbs, "--name", "t"]));
+    let session = last_line(&hairbrush(&["session", "new", "--db", dbs, "--name", "t"]));
     let (mut server, url) = serve(&db, "127.0.0.1:0");
     assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
     let url = format!("{url}/{session}");
@@ -100,14 +87,14 @@ fn editors_and_a_viewer_converge_with_the_replay_and_refusals_are_clear() {
         let b = s.spawn(|| play(&bo, "bo"));
         (a.join().expect("ana"), b.join().expect("bo"))
     });
-    let a: Value = serde_json::from_str(&stdout_last(&a)).expect("json");
-    let b: Value = serde_json::from_str(&stdout_last(&b)).expect("json");
+    let a: Value = serde_json::from_str(&last_line(&a)).expect("json");
+    let b: Value = serde_json::from_str(&last_line(&b)).expect("json");
     let sup = token(&db, &session, "sup", "viewer");
-    let v: Value = serde_json::from_str(&stdout_last(&hairbrush(&[
+    let v: Value = serde_json::from_str(&last_line(&hairbrush(&[
         "client", "--url", &url, "--token", &sup, "--settle", "200", "--json",
     ])))
     .expect("json");
-    let replay: Value = serde_json::from_str(&stdout_last(&hairbrush(&[
+    let replay: Value = serde_json::from_str(&last_line(&hairbrush(&[
         "replay",
         "--db",
         dbs,
@@ -138,7 +125,7 @@ fn editors_and_a_viewer_converge_with_the_replay_and_refusals_are_clear() {
     let out = hairbrush(&["client", "--url", &url, "--token", "hb_nope", "--json"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("401"));
-    stdout_last(&hairbrush(&[
+    last_line(&hairbrush(&[
         "token", "revoke", "--db", dbs, "--token", &sup,
     ]));
     let out = hairbrush(&["client", "--url", &url, "--token", &sup, "--json"]);
@@ -213,7 +200,7 @@ fn a_kill_9_under_load_loses_no_acknowledged_op() {
         r["acked"], r["sent"],
         "everything sent was acknowledged in the end"
     );
-    let v: Value = serde_json::from_str(&stdout_last(&hairbrush(&[
+    let v: Value = serde_json::from_str(&last_line(&hairbrush(&[
         "loadtest-verify",
         "--db",
         dbs,

@@ -3,22 +3,9 @@
 //! lose nothing; a kill -9 during appends never loses a stored op.
 
 mod common;
-use common::{hairbrush, temp_dir};
+use common::{hairbrush, last_line, temp_dir};
 use serde_json::Value;
 use std::path::Path;
-
-fn last_line(out: &std::process::Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .last()
-        .unwrap_or_default()
-        .to_string()
-}
 
 fn json_of(out: &std::process::Output) -> Value {
     serde_json::from_str(&last_line(out)).expect("one JSON line")
@@ -27,6 +14,22 @@ fn json_of(out: &std::process::Output) -> Value {
 fn new_session(db: &Path) -> String {
     let db = db.to_str().expect("utf-8 path");
     last_line(&hairbrush(&["session", "new", "--db", db, "--name", "t"]))
+}
+
+/// `session run-script` of `script` into session `id` of the database `dbs`, plus `extra` flags.
+fn run_script(dbs: &str, id: &str, script: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "session",
+        "run-script",
+        "--db",
+        dbs,
+        "--session",
+        id,
+        "--script",
+        script,
+    ];
+    args.extend_from_slice(extra);
+    hairbrush(&args)
 }
 
 const DEMO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/sessions/demo.json");
@@ -38,17 +41,7 @@ fn a_scripted_session_replays_exports_and_imports_to_the_same_meshes() {
     let dbs = db.to_str().expect("utf-8");
     let id = new_session(&db);
     assert_eq!(id.len(), 32, "{id}");
-    let played = json_of(&hairbrush(&[
-        "session",
-        "run-script",
-        "--db",
-        dbs,
-        "--session",
-        &id,
-        "--script",
-        DEMO,
-        "--json",
-    ]));
+    let played = json_of(&run_script(dbs, &id, DEMO, &["--json"]));
     let n_ops = played["n_ops"].as_u64().expect("n_ops");
     assert!(
         played["n_strips"].as_u64().expect("n_strips") > 500,
@@ -120,17 +113,7 @@ fn bad_scripts_and_files_are_clear_errors_that_lose_nothing() {
         ]}"#,
     )
     .expect("write");
-    let out = hairbrush(&[
-        "session",
-        "run-script",
-        "--db",
-        dbs,
-        "--session",
-        &id,
-        "--script",
-        script.to_str().expect("utf-8"),
-        "--json",
-    ]);
+    let out = run_script(dbs, &id, script.to_str().expect("utf-8"), &["--json"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -159,16 +142,7 @@ fn bad_scripts_and_files_are_clear_errors_that_lose_nothing() {
         ),
     ] {
         std::fs::write(&script, body).expect("write");
-        let out = hairbrush(&[
-            "session",
-            "run-script",
-            "--db",
-            dbs,
-            "--session",
-            &id,
-            "--script",
-            script.to_str().expect("utf-8"),
-        ]);
+        let out = run_script(dbs, &id, script.to_str().expect("utf-8"), &[]);
         assert!(!out.status.success());
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{err}");

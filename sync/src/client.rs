@@ -211,12 +211,8 @@ impl Client {
         if st.role.as_deref() == Some("viewer") {
             return Err("this token is a viewer's: viewers cannot change the session".into());
         }
-        let bytes = st.doc.append(ops).map_err(|e| e.to_string())?;
-        let hash = parse_changes(&bytes)
-            .map_err(|e| e.to_string())?
-            .first()
-            .map(|c| c.hash().0)
-            .ok_or("no change was made")?;
+        let (hash, bytes) = st.doc.append_change(ops).map_err(|e| e.to_string())?;
+        let hash = hash.0;
         st.pending
             .push((hash, bytes.clone(), ops.iter().map(|o| o.id).collect()));
         if let Some(out) = &st.out {

@@ -239,6 +239,11 @@ impl SessionDoc {
     /// Appends ops as one automerge change and returns that change's bytes (what storage keeps and
     /// the relay forwards).
     pub fn append(&mut self, ops: &[Op]) -> Result<Vec<u8>> {
+        Ok(self.append_change(ops)?.1)
+    }
+
+    /// [`Self::append`], returning the change's hash too (what the relay acknowledges).
+    pub fn append_change(&mut self, ops: &[Op]) -> Result<(automerge::ChangeHash, Vec<u8>)> {
         let mut encoded = Vec::with_capacity(ops.len());
         for (k, op) in ops.iter().enumerate() {
             op.validate().map_err(|source| SyncError::Op {
@@ -250,6 +255,27 @@ impl SessionDoc {
                 source,
             })?);
         }
+        let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
+        let change = self.commit_encoded(encoded, time)?;
+        self.ops.extend(ops.iter().cloned());
+        Ok(change)
+    }
+
+    /// Appends already encoded ops without checking them, as one change; returns its bytes. Only
+    /// for tests of what a relay refuses: the bytes may be anything, so this replica's decoded op
+    /// list no longer matches its document afterwards.
+    #[doc(hidden)]
+    pub fn append_unchecked(&mut self, encoded: Vec<Vec<u8>>) -> Result<Vec<u8>> {
+        Ok(self.commit_encoded(encoded, 0)?.1)
+    }
+
+    /// Inserts encoded ops at the end of the last chunk (a new chunk when it is full) and commits
+    /// them as one change; returns its hash and bytes.
+    fn commit_encoded(
+        &mut self,
+        encoded: Vec<Vec<u8>>,
+        time_s: i64,
+    ) -> Result<(automerge::ChangeHash, Vec<u8>)> {
         // The decoded chunk lengths mirror the document's (automerge counts visible elements one
         // by one).
         if self.chunks.last().is_none_or(|c| c.1 >= CHUNK_OPS) {
@@ -264,42 +290,15 @@ impl SessionDoc {
                 *len += 1;
             }
         }
-        let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
         self.doc
-            .commit_with(CommitOptions::default().with_time(time));
+            .commit_with(CommitOptions::default().with_time(time_s));
         self.doc.update_diff_cursor();
-        self.ops.extend(ops.iter().cloned());
         // Only this change: `save_incremental` would also carry whatever arrived since the last save.
         // Uncompressed: automerge deflates changes over 256 bytes, which every replica would then
         // inflate again; storage snapshots are compressed anyway.
         self.doc
             .get_last_local_change()
-            .map(|c| c.raw_bytes().to_vec())
-            .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
-    }
-
-    /// Appends already encoded ops without checking them, as one change; returns its bytes. Only
-    /// for tests of what a relay refuses: the bytes may be anything, so this replica's decoded op
-    /// list no longer matches its document afterwards.
-    #[doc(hidden)]
-    pub fn append_unchecked(&mut self, encoded: Vec<Vec<u8>>) -> Result<Vec<u8>> {
-        if self.chunks.last().is_none_or(|c| c.1 >= CHUNK_OPS) {
-            let chunk = self
-                .doc
-                .insert_object(&self.ops_obj, self.chunks.len(), ObjType::List)?;
-            self.chunks.push((chunk, 0));
-        }
-        if let Some((chunk, len)) = self.chunks.last_mut() {
-            for bytes in encoded {
-                self.doc.insert(&*chunk, *len, ScalarValue::Bytes(bytes))?;
-                *len += 1;
-            }
-        }
-        self.doc.commit_with(CommitOptions::default().with_time(0));
-        self.doc.update_diff_cursor();
-        self.doc
-            .get_last_local_change()
-            .map(|c| c.raw_bytes().to_vec())
+            .map(|c| (c.hash(), c.raw_bytes().to_vec()))
             .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
     }
 

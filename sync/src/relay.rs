@@ -1186,6 +1186,7 @@ impl<S: LogStore> Room<S> {
         let mut fresh = Vec::new();
         let mut seqs: HashMap<Vec<u8>, u64> = HashMap::new();
         let mut new_ops: Vec<Op> = Vec::new();
+        let mut new_ids: HashSet<OpId> = HashSet::new();
         let mut to_apply = Vec::new();
         let mut hashes = HashSet::new();
         let mut new_chunks = Vec::new();
@@ -1206,7 +1207,7 @@ impl<S: LogStore> Room<S> {
                     batch_hashes,
                     &hashes,
                     &mut seqs,
-                    &new_ops,
+                    &mut new_ids,
                     &mut new_chunks,
                 )
                 .map_err(|e| (format!("change {k} ({}): {e}", short_hash(&hash)), false))?;
@@ -1259,7 +1260,7 @@ impl<S: LogStore> Room<S> {
         batch_hashes: &HashSet<ChangeHash>,
         message_hashes: &HashSet<ChangeHash>,
         seqs: &mut HashMap<Vec<u8>, u64>,
-        earlier_in_message: &[Op],
+        ids_in_message: &mut HashSet<OpId>,
         new_chunks: &mut Vec<(u64, Vec<u8>)>,
     ) -> Result<Vec<Op>, String> {
         for dep in change.deps() {
@@ -1362,9 +1363,7 @@ impl<S: LogStore> Room<S> {
                     op.id, op.author
                 ));
             }
-            if self.op_ids.contains(&op.id)
-                || ops.iter().chain(earlier_in_message).any(|p| p.id == op.id)
-            {
+            if self.op_ids.contains(&op.id) || !ids_in_message.insert(op.id) {
                 return Err(format!("op id {} is already in the log", op.id));
             }
             if matches!(op.body, OpBody::SetHead { .. } | OpBody::SetModel { .. })

@@ -49,32 +49,7 @@ pub fn check_op<'a>(op: &Op, earlier: impl Fn(&OpId) -> Option<&'a Op>) -> Resul
     op.validate()?;
     match &op.body {
         OpBody::Undo { target } | OpBody::Redo { target } => {
-            let Some(t) = earlier(target) else {
-                return Err(refused(
-                    op,
-                    format!(
-                        "{} names op {target}, which is not earlier in the log",
-                        op.body.kind()
-                    ),
-                ));
-            };
-            if t.author != op.author {
-                return Err(refused(
-                    op,
-                    format!(
-                        "{} by {} names op {target} of {}: users undo and redo only their own ops",
-                        op.body.kind(),
-                        op.author,
-                        t.author
-                    ),
-                ));
-            }
-            if t.body.undo_redo_target().is_some() {
-                return Err(refused(
-                    op,
-                    "undos and redos are not themselves undone".into(),
-                ));
-            }
+            check_toggle(op, target, earlier(target))?;
         }
         OpBody::Delete { strips } | OpBody::Deform { strips, .. } => {
             for id in strips {
@@ -85,28 +60,7 @@ pub fn check_op<'a>(op: &Op, earlier: impl Fn(&OpId) -> Option<&'a Op>) -> Resul
         }
         OpBody::Accept(a) => {
             for g in &a.guides {
-                match earlier(g) {
-                    Some(Op {
-                        body:
-                            OpBody::Stroke {
-                                role: StrokeRole::Guide,
-                                ..
-                            },
-                        ..
-                    }) => {}
-                    Some(_) => {
-                        return Err(refused(
-                            op,
-                            format!("names {g} as a guide, but it is not a guide stroke"),
-                        ));
-                    }
-                    None => {
-                        return Err(refused(
-                            op,
-                            format!("names guide {g}, which is not earlier in the log"),
-                        ));
-                    }
-                }
+                check_guide(op, g, earlier(g))?;
             }
             let hash = a.geometry.digest_hex();
             if hash != a.geometry_hash {
@@ -122,6 +76,61 @@ pub fn check_op<'a>(op: &Op, earlier: impl Fn(&OpId) -> Option<&'a Op>) -> Resul
         OpBody::Stroke { .. } | OpBody::SetHead { .. } | OpBody::SetModel { .. } => {}
     }
     Ok(())
+}
+
+/// The rule for an undo or redo `op` naming `target`, found earlier in the list as `found` (or
+/// not): an op of the same author that is not itself an undo or redo.
+pub fn check_toggle(op: &Op, target: &OpId, found: Option<&Op>) -> Result<()> {
+    let Some(t) = found else {
+        return Err(refused(
+            op,
+            format!(
+                "{} names op {target}, which is not earlier in the log",
+                op.body.kind()
+            ),
+        ));
+    };
+    if t.author != op.author {
+        return Err(refused(
+            op,
+            format!(
+                "{} by {} names op {target} of {}: users undo and redo only their own ops",
+                op.body.kind(),
+                op.author,
+                t.author
+            ),
+        ));
+    }
+    if t.body.undo_redo_target().is_some() {
+        return Err(refused(
+            op,
+            "undos and redos are not themselves undone".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The rule for a guide `id` of an accept `op`, found earlier in the list as `found` (or not): a
+/// guide stroke.
+pub fn check_guide(op: &Op, id: &OpId, found: Option<&Op>) -> Result<()> {
+    match found {
+        Some(Op {
+            body:
+                OpBody::Stroke {
+                    role: StrokeRole::Guide,
+                    ..
+                },
+            ..
+        }) => Ok(()),
+        Some(_) => Err(refused(
+            op,
+            format!("names {id} as a guide, but it is not a guide stroke"),
+        )),
+        None => Err(refused(
+            op,
+            format!("names guide {id}, which is not earlier in the log"),
+        )),
+    }
 }
 
 /// The error for a strip id no earlier op created.

@@ -323,30 +323,12 @@ impl<'a> Folder<'a> {
         let i = self.ops.len();
         let mut toggled = None;
         if let Some(target) = op.body.undo_redo_target() {
-            let Some(&t) = self.position.get(&target) else {
-                return Err(op_error(
-                    &op,
-                    format!(
-                        "{} names op {target}, which is not earlier in the log",
-                        op.body.kind()
-                    ),
-                ));
+            let found = self.position.get(&target).copied();
+            super::admit::check_toggle(&op, &target, found.map(|t| &*self.ops[t]))?;
+            // `check_toggle` refused a target that is not in the log.
+            let Some(t) = found else {
+                return Ok(None);
             };
-            let target_op = &self.ops[t];
-            if target_op.author != op.author {
-                return Err(op_error(
-                    &op,
-                    format!(
-                        "{} by {} names op {target} of {}: users undo and redo only their own ops",
-                        op.body.kind(),
-                        op.author,
-                        target_op.author
-                    ),
-                ));
-            }
-            if target_op.body.undo_redo_target().is_some() {
-                return Err(op_error(&op, "undos and redos are not themselves undone"));
-            }
             let before = self.is_effective(t);
             self.last_toggle[t] = Some(i);
             let after = !matches!(op.body, OpBody::Undo { .. });
@@ -520,25 +502,12 @@ impl<'a> Folder<'a> {
     pub fn accept_guides(&mut self, i: usize, accept: &Accept) -> Result<Vec<Strip>> {
         let mut guides = Vec::new();
         for g in &accept.guides {
-            let op = &self.ops[i];
-            let Some(&c) = self.position.get(g).filter(|&&c| c < i) else {
-                return Err(op_error(
-                    op,
-                    format!("names guide {g}, which is not earlier in the log"),
-                ));
+            let found = self.position.get(g).copied().filter(|&c| c < i);
+            super::admit::check_guide(&self.ops[i], g, found.map(|c| &*self.ops[c]))?;
+            // `check_guide` refused a guide that is not earlier in the log.
+            let Some(c) = found else {
+                continue;
             };
-            if !matches!(
-                self.ops[c].body,
-                OpBody::Stroke {
-                    role: StrokeRole::Guide,
-                    ..
-                }
-            ) {
-                return Err(op_error(
-                    op,
-                    format!("names {g} as a guide, but it is not a guide stroke"),
-                ));
-            }
             guides.extend(self.stroke_strips(c)?.iter().cloned());
         }
         Ok(guides)
