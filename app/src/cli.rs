@@ -115,6 +115,15 @@ pub enum BenchWhat {
         /// Timed runs (at least 200 are recommended).
         #[arg(long, default_value_t = 200)]
         runs: usize,
+        /// Accepted hair the suggestion merges with: every other strip of another style (`half`,
+        /// so that merging has work to do and drops much of the suggestion) or none (the first
+        /// suggestion of a session: every strip goes through collision and meshing).
+        #[arg(long, default_value = "half", value_parser = ["half", "none"])]
+        accepted: String,
+        /// Which classifier ranks the styles: the shipped network (what `suggest` and sessions
+        /// use by default) or the nearest-strip baseline.
+        #[arg(long, default_value = "baseline", value_parser = ["network", "baseline"])]
+        classifier: String,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -239,14 +248,29 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
                 strips,
                 guides,
                 runs,
+                accepted,
+                classifier,
                 json: as_json,
             } => {
                 if !(1..=20_000).contains(&strips) || !(1..=64).contains(&guides) {
                     anyhow::bail!("--strips must be 1..=20000 and --guides 1..=64");
                 }
                 let world = World::load(DEFAULT_SEED)?;
-                let report =
-                    crate::suggest::run_bench(&world.head, &world.db, strips, guides, runs)?;
+                let network;
+                let chosen: &dyn hairbrush_core::suggest::StyleClassifier =
+                    if classifier == "network" {
+                        network = crate::models_cmd::load_net(None)?.0;
+                        &network
+                    } else {
+                        &hairbrush_core::suggest::NearestStripBaseline
+                    };
+                let bench = crate::suggest::BenchSpec {
+                    n_strips: strips,
+                    n_guides: guides,
+                    runs,
+                    with_accepted: accepted == "half",
+                };
+                let report = crate::suggest::run_bench(&world.head, &world.db, &bench, chosen)?;
                 if as_json {
                     println!("{}", serde_json::to_string(&report)?);
                 } else {

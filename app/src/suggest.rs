@@ -7,7 +7,7 @@ use hairbrush_core::db::{Database, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::strip::Strip;
-use hairbrush_core::suggest::{Engine, NearestStripBaseline, StyleClassifier, SuggestConfig};
+use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
 use serde_json::json;
 use std::path::Path;
 use std::time::Instant;
@@ -103,15 +103,33 @@ pub fn bench_guides(style: &hairbrush_core::db::Style, k: usize, seed: u64) -> V
         .collect()
 }
 
+/// What `bench suggest` measures.
+#[derive(Debug, Clone, Copy)]
+pub struct BenchSpec {
+    /// Strips in the fitted style.
+    pub n_strips: usize,
+    /// Guide strips.
+    pub n_guides: usize,
+    /// Timed runs.
+    pub runs: usize,
+    /// Whether accepted hair (every other strip of another style) is merged with.
+    pub with_accepted: bool,
+}
+
 /// `bench suggest`: the whole suggestion (classification over the database, matching, fitting,
 /// propagation, deformation, merging, collision, meshes) for a style of `n_strips` strips.
 pub fn run_bench(
     head: &Head,
     db: &Database,
-    n_strips: usize,
-    n_guides: usize,
-    runs: usize,
+    spec_: &BenchSpec,
+    classifier: &dyn StyleClassifier,
 ) -> Result<serde_json::Value> {
+    let BenchSpec {
+        n_strips,
+        n_guides,
+        runs,
+        with_accepted,
+    } = *spec_;
     let spec = scalp::specs()
         .into_iter()
         .find(|s| s.id == "medium-left")
@@ -130,17 +148,20 @@ pub fn run_bench(
     let engine = Engine::new(head, &db, SuggestConfig::default());
     let guides = bench_guides(&db.styles[slot], n_guides, 5);
     // Half of the accepted hair of another style, so that merging has work to do.
-    let accepted: Vec<Strip> = db
-        .style("scalp-short-right")?
-        .strips(head, 0, hairbrush_core::db::Curl::Straight)?
-        .into_iter()
-        .step_by(2)
-        .collect();
+    let accepted: Vec<Strip> = if with_accepted {
+        db.style("scalp-short-right")?
+            .strips(head, 0, hairbrush_core::db::Curl::Straight)?
+            .into_iter()
+            .step_by(2)
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut times = Vec::with_capacity(runs);
     let mut hash = String::new();
     for _ in 0..runs.max(1) {
         let t0 = Instant::now();
-        let s = engine.suggest(&guides, &accepted, &NearestStripBaseline, Some(&id))?;
+        let s = engine.suggest(&guides, &accepted, classifier, Some(&id))?;
         let mesh = s.mesh(engine.config.n_cross)?;
         times.push(t0.elapsed().as_secs_f64() * 1e6);
         if hash.is_empty() {
@@ -160,17 +181,12 @@ pub fn run_bench(
     };
     let classify_us = median(&mut || {
         engine
-            .classify(&guides, &NearestStripBaseline)
+            .classify(&guides, classifier)
             .map(|_| ())
             .map_err(Into::into)
     })?;
+    // Matching through framing (`fit_style`), with the bench's accepted hair.
     let fit_us = median(&mut || {
-        engine
-            .fit_style(slot, &guides, &[])
-            .map(|_| ())
-            .map_err(Into::into)
-    })?;
-    let fit_merge_us = median(&mut || {
         engine
             .fit_style(slot, &guides, &accepted)
             .map(|_| ())
@@ -188,7 +204,9 @@ pub fn run_bench(
     Ok(json!({
         "p50_us": pick(0.5), "p99_us": pick(0.99), "n": times.len(),
         "n_strips": n_strips, "n_guides": n_guides, "min_us": times[0], "max_us": times[times.len() - 1],
-        "stages_p50_us": {"classify": classify_us, "fit_propagate_deform_collide": fit_us, "merge_extra": fit_merge_us - fit_us, "mesh": mesh_us},
+        "n_accepted": accepted.len(), "n_suggested": fitted.strips.len(),
+        "removed_by_merge": fitted.removed_by_merge, "classifier": classifier.name(),
+        "stages_p50_us": {"classify": classify_us, "fit_style": fit_us, "mesh": mesh_us},
         "mesh_hash": hash
     }))
 }

@@ -535,20 +535,29 @@ impl Head {
     /// [`Head::push_out_of_head`] with the cheap local exact distance: used for every sample the
     /// generator and the suggestion pipeline emit, so that thin parts (ears) are respected too.
     pub fn push_out_fast(&self, p: Vec3, clearance: f32) -> Vec3 {
-        let mut q = self.level_set.push_out(p, clearance);
-        if self.level_set.is_below(q)
-            || self.level_set.signed_distance(q) > clearance + 2.0 * self.level_set.cell()
-        {
-            return q;
+        self.push_out_fast_measured(p, clearance).0
+    }
+
+    /// [`Head::push_out_fast`], also returning the exact local signed distance at the result when
+    /// its last step measured it there (`None` when the result was decided by the level set alone
+    /// or moved after its last measurement).
+    fn push_out_fast_measured(&self, p: Vec3, clearance: f32) -> (Vec3, Option<f32>) {
+        let (mut q, field) = self.level_set.push_out_measured(p, clearance);
+        if self.level_set.is_below(q) {
+            return (q, None);
+        }
+        let field = field.unwrap_or_else(|| self.level_set.signed_distance(q));
+        if field > clearance + 2.0 * self.level_set.cell() {
+            return (q, None);
         }
         for _ in 0..3 {
             let (d, surface, normal) = self.signed_distance_local(q);
             if d.is_nan() || d >= clearance * 0.999 {
-                break;
+                return (q, Some(d));
             }
             q = surface + normal * clearance;
         }
-        q
+        (q, None)
     }
 
     /// Collision resolution for one output sample: `(position, still_inside)`. Most samples are
@@ -578,11 +587,11 @@ impl Head {
         {
             return (p, false);
         }
-        let q = self.push_out_fast(p, clearance);
+        let (q, measured) = self.push_out_fast_measured(p, clearance);
         let inside = if self.level_set.is_below(q) {
             self.level_set.signed_distance(q) < 0.0
         } else {
-            self.signed_distance_local(q).0 < 0.0
+            measured.unwrap_or_else(|| self.signed_distance_local(q).0) < 0.0
         };
         (q, inside)
     }

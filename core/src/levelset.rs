@@ -33,6 +33,29 @@ pub struct LevelSet {
     /// clearly different directions (a thin part such as an ear, or a sharp fold), where trilinear
     /// interpolation of distances is unreliable.
     thin: Vec<bool>,
+    /// Per node: the signed distance rounded down to a multiple of [`BOUND_QUANTUM`] cells, in one
+    /// byte (`i8::MIN`: further inside than the range). A quarter of the distance grid's size, so
+    /// it stays in a core's cache where the full grid does not: [`LevelSet::lower_bound`], the
+    /// test that clears most samples, reads only this.
+    bound: Vec<i8>,
+    /// The node of largest coordinates.
+    upper: Vec3,
+    /// `1 / cell`.
+    inv_cell: f32,
+}
+
+/// Step of the quantised lower-bound grid, in cells (its range is ±16 cells).
+const BOUND_QUANTUM: f32 = 1.0 / 8.0;
+
+/// The quantised lower bound of a signed distance `d` on a grid of spacing `cell`.
+fn quantise_bound(d: f32, cell: f32) -> i8 {
+    let steps = (d / (cell * BOUND_QUANTUM)).floor();
+    if steps.is_nan() || steps < -127.0 {
+        i8::MIN
+    } else {
+        // Saturating: a distance beyond the range keeps the largest code, still a lower bound.
+        steps.min(127.0) as i8
+    }
 }
 
 const UNSET: u32 = u32::MAX;
@@ -221,7 +244,16 @@ impl LevelSet {
                 }
             }
         }
+        let bound = distance.iter().map(|&d| quantise_bound(d, cell)).collect();
+        let upper = origin
+            + Vec3::new(
+                (dims[0] - 1) as f32,
+                (dims[1] - 1) as f32,
+                (dims[2] - 1) as f32,
+            ) * cell;
         Self {
+            upper,
+            inv_cell: 1.0 / cell,
             origin,
             cell,
             dims,
@@ -229,6 +261,7 @@ impl LevelSet {
             direction,
             nearest_triangle: from,
             thin,
+            bound,
         }
     }
 
@@ -254,14 +287,14 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        self.distance.len() * (4 + 12 + 4)
+        self.distance.len() * (4 + 12 + 4 + 1 + 1)
     }
 
     /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
     /// grid. Near the surface the triangle closest to `p` is almost always among them, which makes an
     /// exact local distance cheap (see `Head::signed_distance_local`).
     pub fn candidate_triangles(&self, p: Vec3) -> Option<[u32; 8]> {
-        let local = (p - self.origin) * (1.0 / self.cell);
+        let local = (p - self.origin) * self.inv_cell;
         if local.min_element() < 0.0 {
             return None;
         }
@@ -280,15 +313,6 @@ impl LevelSet {
         Some(out)
     }
 
-    fn upper(&self) -> Vec3 {
-        self.origin
-            + Vec3::new(
-                (self.dims[0] - 1) as f32,
-                (self.dims[1] - 1) as f32,
-                (self.dims[2] - 1) as f32,
-            ) * self.cell
-    }
-
     /// Signed distance at node `(i, j, k)` and the unit direction stored there.
     pub fn node(&self, i: usize, j: usize, k: usize) -> Option<(f32, Vec3)> {
         if i >= self.dims[0] || j >= self.dims[1] || k >= self.dims[2] {
@@ -301,7 +325,7 @@ impl LevelSet {
     /// Trilinear signed distance at `p` and its gradient. Beside or above the grid, the value at the
     /// nearest grid point plus the distance to the grid; below it, the bottom layer extruded down.
     pub fn sample(&self, p: Vec3) -> (f32, Vec3) {
-        let clamped = p.clamp(self.origin, self.upper());
+        let clamped = p.clamp(self.origin, self.upper);
         let mut out = p - clamped;
         // Below the grid (under the neck cut) the head continues as its bottom cross-section, extruded
         // downwards: the neck and body go on there, and hair must not pass through them.
@@ -309,13 +333,13 @@ impl LevelSet {
         if below {
             out.y = 0.0;
         }
-        let local = (clamped - self.origin) * (1.0 / self.cell);
+        let local = (clamped - self.origin) * self.inv_cell;
         // `local` is non-negative after clamping, so truncation is the floor (and much cheaper than
         // libm's floorf).
         let i0 = [
-            (local.x as usize).min(self.dims[0] - 2),
-            (local.y as usize).min(self.dims[1] - 2),
-            (local.z as usize).min(self.dims[2] - 2),
+            (local.x as u32 as usize).min(self.dims[0] - 2),
+            (local.y as u32 as usize).min(self.dims[1] - 2),
+            (local.z as u32 as usize).min(self.dims[2] - 2),
         ];
         let f = Vec3::new(
             local.x - i0[0] as f32,
@@ -355,22 +379,26 @@ impl LevelSet {
         }
     }
 
-    /// A cheap lower bound of the signed distance at `p`: the value of the nearest node minus the
-    /// largest change possible within half a cell diagonal (distance fields are 1-Lipschitz). One
-    /// memory read.
+    /// A cheap lower bound of the signed distance at `p`: the value of the nearest node (rounded
+    /// down to an eighth of a cell) minus the largest change possible within half a cell diagonal
+    /// (distance fields are 1-Lipschitz). One byte read from a grid small enough to stay cached.
     pub fn lower_bound(&self, p: Vec3) -> f32 {
-        let upper = self.upper();
+        let upper = self.upper;
         if p.y < self.origin.y + 4.0 * self.cell {
             // Near and under the neck cut the nodes are not trusted (see `thin`).
             return f32::NEG_INFINITY;
         }
         let clamped = p.clamp(self.origin, upper);
         let out = p - clamped;
-        let local = (clamped - self.origin) * (1.0 / self.cell) + Vec3::splat(0.5);
-        let i = (local.x as usize).min(self.dims[0] - 1);
-        let j = (local.y as usize).min(self.dims[1] - 1);
-        let k = (local.z as usize).min(self.dims[2] - 1);
-        let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];
+        let local = (clamped - self.origin) * self.inv_cell + Vec3::splat(0.5);
+        let i = (local.x as u32 as usize).min(self.dims[0] - 1);
+        let j = (local.y as u32 as usize).min(self.dims[1] - 1);
+        let k = (local.z as u32 as usize).min(self.dims[2] - 1);
+        let code = self.bound[i + self.dims[0] * (j + self.dims[1] * k)];
+        if code == i8::MIN {
+            return f32::NEG_INFINITY;
+        }
+        let d = f32::from(code) * (self.cell * BOUND_QUANTUM);
         // Both are lower bounds: the field is 1-Lipschitz, and the head lies inside the grid.
         let off = out.length();
         (d - 0.87 * self.cell - off).max(off)
@@ -378,7 +406,7 @@ impl LevelSet {
 
     /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
     pub fn is_thin(&self, p: Vec3) -> bool {
-        let local = (p - self.origin) * (1.0 / self.cell);
+        let local = (p - self.origin) * self.inv_cell;
         if !local.is_finite() || local.x < 0.0 || local.z < 0.0 {
             return false;
         }
@@ -401,18 +429,25 @@ impl LevelSet {
     /// Moves `p` along the level set's gradient until it lies at least `clearance` outside the surface
     /// (a few fixed Newton steps, so the cost and the result are deterministic).
     pub fn push_out(&self, p: Vec3, clearance: f32) -> Vec3 {
+        self.push_out_measured(p, clearance).0
+    }
+
+    /// [`LevelSet::push_out`], also returning the field's value at the result when the last step
+    /// measured it there (`None` when the step budget ran out, so the result moved after its last
+    /// measurement).
+    pub fn push_out_measured(&self, p: Vec3, clearance: f32) -> (Vec3, Option<f32>) {
         let mut q = p;
         let below = self.is_below(p);
         for _ in 0..if below { 24 } else { 8 } {
             let (d, g) = self.sample(q);
             if d >= clearance {
-                break;
+                return (q, Some(d));
             }
             let length = g.length();
             let n = if below && length < 0.25 {
                 // Under the neck cut only horizontal moves help; where the extruded field is flat,
                 // move away from the grid's vertical axis, which always leaves the cross-section.
-                let centre = (self.origin + self.upper()) * 0.5;
+                let centre = (self.origin + self.upper) * 0.5;
                 let radial = Vec3::new(q.x - centre.x, 0.0, q.z - centre.z).normalize_or_zero();
                 if radial == Vec3::ZERO {
                     Vec3::Z
@@ -429,12 +464,12 @@ impl LevelSet {
             let gain = 1.0 / length.clamp(0.25, 1.0);
             q += n * ((clearance - d) * gain + 1e-4);
         }
-        q
+        (q, None)
     }
 
     /// Outward direction from the stored nearest-surface direction of the closest node.
     fn fallback_outward(&self, p: Vec3, d: f32) -> Vec3 {
-        let local = ((p.clamp(self.origin, self.upper()) - self.origin) / self.cell).round();
+        let local = ((p.clamp(self.origin, self.upper) - self.origin) / self.cell).round();
         let (i, j, k) = (local.x as usize, local.y as usize, local.z as usize);
         let dir = self.node(i, j, k).map(|(_, dir)| dir).unwrap_or(Vec3::Y);
         let n = if d < 0.0 { dir } else { -dir };

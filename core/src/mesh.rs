@@ -135,26 +135,44 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
             derivative * (1.0 / derivative.length()),
         );
     }
-    for i in 0..N_SAMPLES {
+    // The rows are written into slices of their final length: no capacity test per vertex.
+    let n_vertices = N_SAMPLES * n_cross;
+    let start = mesh.positions.len();
+    mesh.positions.resize(start + n_vertices, Vec3::ZERO);
+    mesh.normals.resize(start + n_vertices, Vec3::ZERO);
+    mesh.uvs.resize(start + n_vertices, Vec2::ZERO);
+    let rows = mesh.positions[start..]
+        .chunks_exact_mut(n_cross)
+        .zip(mesh.normals[start..].chunks_exact_mut(n_cross))
+        .zip(mesh.uvs[start..].chunks_exact_mut(n_cross));
+    for (i, ((positions, normals), uvs)) in rows.enumerate() {
         let frame = strip.frames[i];
         let half_width = strip.widths[i] * 0.5;
         let p = strip.points[i];
         let v = i as f32 / (N_SAMPLES - 1) as f32;
         // A zero width collapses the row onto the axis: its normals are the frame's.
         let flat = half_width * half_width <= 1e-20;
-        for &(s, profile, normal) in &cross[..n_cross] {
+        for (((position, normal_out), uv), &(s, profile, normal)) in positions
+            .iter_mut()
+            .zip(normals.iter_mut())
+            .zip(uvs.iter_mut())
+            .zip(&cross[..n_cross])
+        {
             let offset = profile * half_width;
-            mesh.positions
-                .push(p + frame.r * offset.x + frame.n * offset.y);
-            mesh.normals.push(if flat {
+            *position = p + frame.r * offset.x + frame.n * offset.y;
+            *normal_out = if flat {
                 frame.n
             } else {
                 frame.n * normal.x - frame.r * normal.y
-            });
-            mesh.uvs.push(Vec2::new(s, v));
+            };
+            *uv = Vec2::new(s, v);
         }
     }
     let row = n_cross as u32;
+    let first_index = mesh.indices.len();
+    mesh.indices
+        .resize(first_index + (N_SAMPLES - 1) * (n_cross - 1) * 6, 0);
+    let mut quads = mesh.indices[first_index..].chunks_exact_mut(6);
     for i in 0..(N_SAMPLES as u32 - 1) {
         for j in 0..row - 1 {
             let a = base + i * row + j;
@@ -162,7 +180,9 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
             let c = a + row;
             let d = c + 1;
             // Counter-clockwise seen from +n: r runs with j, d with i, and d × r = n.
-            mesh.indices.extend_from_slice(&[a, c, b, b, c, d]);
+            if let Some(quad) = quads.next() {
+                quad.copy_from_slice(&[a, c, b, b, c, d]);
+            }
         }
     }
     Ok(())

@@ -317,93 +317,87 @@ impl<'a> Engine<'a> {
             alpha: vec![0.0; n_models],
             s: 0.0,
         };
-        let mut deformed: Vec<Axis> = Vec::with_capacity(n);
+        // Merging with accepted hair: the occupancy grid depends only on the accepted strips.
+        let occupancy = (!accepted.is_empty()).then(|| {
+            merge::Occupancy::of_axes(
+                &self.head.frame(),
+                self.config.merge_cell_relative * self.head.frame().radius,
+                accepted.iter().map(|s| &s.points),
+            )
+        });
+        // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
+        // accepted hair, push it out of the head and frame it.
+        let mut strips = Vec::with_capacity(n);
+        let mut source = Vec::with_capacity(n);
+        let mut inside_head = 0usize;
+        let mut removed_by_merge = 0usize;
+        let mut guide_fit = 0.0;
+        let mut resolved_keys = vec![None; key_fits.len()];
         for j in 0..n {
-            if let Some(k) = key_of[j] {
+            let mut axis = if let Some(k) = key_of[j] {
                 let mut axis = blend_strip(j, &key_fits[k].coefficients);
                 for (p, d) in axis.iter_mut().zip(&displacements[k]) {
                     *p += *d;
                 }
-                deformed.push(axis);
-                continue;
-            }
-            let mut total = default_weight;
-            coefficients.t = default_weight * base.t;
-            coefficients.s = default_weight * base.s;
-            for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
-                *a = default_weight * b;
-            }
-            for (key, kernel) in key_fits.iter().zip(&kernels) {
-                let w = kernel[j];
-                total += w;
-                coefficients.t += w * key.coefficients.t;
-                coefficients.s += w * key.coefficients.s;
-                for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
-                    *a += w * b;
+                axis
+            } else {
+                let mut total = default_weight;
+                coefficients.t = default_weight * base.t;
+                coefficients.s = default_weight * base.s;
+                for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
+                    *a = default_weight * b;
                 }
-            }
-            coefficients.t /= total;
-            coefficients.s /= total;
-            // Drop blend weights under 1 % and renormalise: the blend then touches only the few
-            // models that matter.
-            let mut kept = 0.0;
-            for a in &mut coefficients.alpha {
-                *a /= total;
-                if *a < 0.01 {
-                    *a = 0.0;
+                for (key, kernel) in key_fits.iter().zip(&kernels) {
+                    let w = kernel[j];
+                    total += w;
+                    coefficients.t += w * key.coefficients.t;
+                    coefficients.s += w * key.coefficients.s;
+                    for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
+                        *a += w * b;
+                    }
                 }
-                kept += *a;
-            }
-            if kept > 0.0 {
+                coefficients.t /= total;
+                coefficients.s /= total;
+                // Drop blend weights under 1 % and renormalise: the blend then touches only the
+                // few models that matter.
+                let mut kept = 0.0;
                 for a in &mut coefficients.alpha {
-                    *a /= kept;
+                    *a /= total;
+                    if *a < 0.01 {
+                        *a = 0.0;
+                    }
+                    kept += *a;
                 }
-            }
-            let mut axis = blend_strip(j, &coefficients);
-            let deform_total = total - default_weight + deform_default_weight;
-            for (kern, disp) in kernels.iter().zip(&displacements) {
-                let w = kern[j] / deform_total;
-                if w < 1e-6 {
-                    continue;
+                if kept > 0.0 {
+                    for a in &mut coefficients.alpha {
+                        *a /= kept;
+                    }
                 }
-                for (p, d) in axis.iter_mut().zip(disp) {
-                    *p += *d * w;
+                let mut axis = blend_strip(j, &coefficients);
+                let deform_total = total - default_weight + deform_default_weight;
+                for (kern, disp) in kernels.iter().zip(&displacements) {
+                    let w = kern[j] / deform_total;
+                    if w < 1e-6 {
+                        continue;
+                    }
+                    for (p, d) in axis.iter_mut().zip(disp) {
+                        *p += *d * w;
+                    }
                 }
-            }
-            deformed.push(axis);
-        }
-
-        // Merging with accepted hair.
-        let keep: Vec<bool> = if accepted.is_empty() {
-            vec![true; n]
-        } else {
-            let occupancy = merge::Occupancy::of_axes(
-                &self.head.frame(),
-                self.config.merge_cell_relative * self.head.frame().radius,
-                accepted.iter().map(|s| &s.points),
-            );
-            deformed
-                .iter()
-                .map(|axis| !occupancy.overlaps(axis, self.config.merge_threshold))
-                .collect()
-        };
-
-        // Collision, then frames.
-        let mut strips = Vec::with_capacity(n);
-        let mut source = Vec::with_capacity(n);
-        let mut inside_head = 0usize;
-        let mut guide_fit = 0.0;
-        let mut resolved_keys = vec![None; key_fits.len()];
-        for j in 0..n {
-            if !keep[j] && key_of[j].is_none() {
+                axis
+            };
+            let keep = occupancy
+                .as_ref()
+                .is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
+            removed_by_merge += usize::from(!keep);
+            if !keep && key_of[j].is_none() {
                 continue;
             }
             let info = &style.strips[j];
-            let mut axis = deformed[j];
             inside_head += self.head.resolve_axis_collision(&mut axis, info.clearance);
             if let Some(k) = key_of[j] {
                 resolved_keys[k] = Some(axis);
-                if !keep[j] {
+                if !keep {
                     continue;
                 }
             }
@@ -417,7 +411,6 @@ impl<'a> Engine<'a> {
         }
         guide_fit /= key_fits.len().max(1) as f32;
         // Guides sharing a basis were fitted once: count them with the fit of the basis they share.
-        let removed_by_merge = keep.iter().filter(|k| !**k).count();
         Ok(Suggestion {
             style: style_index,
             style_id: style.id.clone(),
