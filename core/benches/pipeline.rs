@@ -116,6 +116,71 @@ fn benches(c: &mut Criterion) {
             })
         });
     }
+    group.finish();
+
+    // The per-strip stages on their own, at 2,000 strips: collision of unresolved axes (a
+    // variation of the style, as blending gives), frames, meshes, and the whole suggestion without
+    // accepted hair (the first suggestion of a session: nothing merged away).
+    let mut group = c.benchmark_group("stages_2000");
+    group.sample_size(30);
+    let mut sized = scalp::generate_sized(&head, &spec, 77, Some(2000)).expect("sized");
+    sized.clusters = cluster::representative_clusters(&sized);
+    let mut db_n = db.clone();
+    db_n.styles[style_index] = sized;
+    let engine_n = Engine::new(&head, &db_n, SuggestConfig::default());
+    let sized = &db_n.styles[style_index];
+    let guides = guides_of(sized, 6);
+    let axes: Vec<_> = sized.models[3]
+        .iter()
+        .zip(&sized.models[7])
+        .map(|(a, b)| std::array::from_fn(|k| (a[k] + b[k]) * 0.5))
+        .collect();
+    group.throughput(Throughput::Elements(axes.len() as u64));
+    group.bench_function("collision", |b| {
+        b.iter(|| {
+            let mut inside = 0;
+            for (axis, info) in axes.iter().zip(&sized.strips) {
+                let mut axis: hairbrush_core::strip::Axis = *axis;
+                inside += head.resolve_axis_collision(&mut axis, info.clearance);
+                black_box(&axis);
+            }
+            inside
+        })
+    });
+    group.bench_function("frames", |b| {
+        b.iter(|| {
+            axes.iter()
+                .zip(&sized.strips)
+                .map(|(axis, info)| Strip::from_axis(*axis, info.style, info.root_normal))
+                .collect::<Vec<_>>()
+        })
+    });
+    let strips: Vec<Strip> = axes
+        .iter()
+        .zip(&sized.strips)
+        .map(|(axis, info)| Strip::from_axis(*axis, info.style, info.root_normal))
+        .collect();
+    group.bench_function("mesh", |b| {
+        b.iter(|| hairbrush_core::mesh::mesh_strips(&strips, 3).expect("mesh"))
+    });
+    group.bench_function("fit_style_no_accepted", |b| {
+        b.iter(|| {
+            engine_n
+                .fit_style(style_index, &guides, &[])
+                .expect("fits")
+        })
+    });
+    group.bench_function("whole_no_accepted", |b| {
+        b.iter(|| {
+            let s = engine_n
+                .suggest(&guides, &[], &NearestStripBaseline, Some("scalp-medium-left"))
+                .expect("suggests");
+            black_box(s.mesh(engine_n.config.n_cross).expect("mesh"))
+        })
+    });
+    group.finish();
+
+    let mut group = c.benchmark_group("suggest");
     group.bench_function("classify_baseline", |b| {
         b.iter(|| black_box(engine.classify(&guides_of(style, 6), &NearestStripBaseline)))
     });

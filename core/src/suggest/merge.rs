@@ -55,13 +55,28 @@ impl Occupancy {
         let full = Self::lattice(frame, cell);
         let mut lo = [usize::MAX; 3];
         let mut hi = [0usize; 3];
+        let mut extend = |c: [usize; 3]| {
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        };
         for axis in axes.clone() {
+            // Cell indices grow with coordinates, so when an axis's box lies in the grid its
+            // corners' cells bound all of its samples' cells: two lookups instead of thirty.
+            let (min, max) = axis
+                .iter()
+                .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(a, b), p| {
+                    (a.min(*p), b.max(*p))
+                });
+            if let (Some(a), Some(b)) = (full.cell_of(min), full.cell_of(max)) {
+                extend(a);
+                extend(b);
+                continue;
+            }
             for p in axis {
                 if let Some(c) = full.cell_of(*p) {
-                    for a in 0..3 {
-                        lo[a] = lo[a].min(c[a]);
-                        hi[a] = hi[a].max(c[a]);
-                    }
+                    extend(c);
                 }
             }
         }
@@ -118,8 +133,21 @@ impl Occupancy {
     /// Marks the samples of `axis`: 1 in its cells, a Gaussian (σ = 0.7 cells) in the neighbours it
     /// can mark occupied.
     pub fn add(&mut self, axis: &Axis) {
+        let [nx, ny, nz] = self.dims;
+        let strides = [1, nx, nx * ny];
         for p in axis {
             let Some(c) = self.cell_of(*p) else { continue };
+            if (0..3).all(|a| c[a] > 0 && c[a] + 1 < [nx, ny, nz][a]) {
+                // Away from the grid's faces every neighbour exists: index arithmetic only.
+                let idx = self.index(c);
+                self.values[idx] = self.values[idx].max(KERNEL[0]);
+                for stride in strides {
+                    for n in [idx - stride, idx + stride] {
+                        self.values[n] = self.values[n].max(KERNEL[1]);
+                    }
+                }
+                continue;
+            }
             for &(dx, dy, dz) in &NEIGHBOURS {
                 let n = [c[0] as i64 + dx, c[1] as i64 + dy, c[2] as i64 + dz];
                 if n.iter()
