@@ -122,7 +122,7 @@ pub enum BenchWhat {
         accepted: String,
         /// Which classifier ranks the styles: the shipped network (what `suggest` and sessions
         /// use by default) or the nearest-strip baseline.
-        #[arg(long, default_value = "baseline", value_parser = ["network", "baseline"])]
+        #[arg(long, default_value = "network", value_parser = ["network", "baseline"])]
         classifier: String,
         /// Print JSON.
         #[arg(long)]

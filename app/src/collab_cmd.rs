@@ -505,29 +505,38 @@ async fn run_loadtest(
             .await
             .map_err(|e| anyhow::anyhow!("joining: {e}"))?;
     }
+    // Every client first makes its ops (the full replicas fold their own, suggestions included:
+    // an editor's own work, done on its own machine in real use), then all start sending at once,
+    // so that the timed window holds the network, relay and replica work only.
+    let start = Arc::new(tokio::sync::Barrier::new(clients.len() + 1));
+    let mut tasks = Vec::new();
+    for (s, c, _, actor, client) in &clients {
+        let (client, actor, lat, start) = (client.clone(), *actor, lat.clone(), start.clone());
+        let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
+        let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
+        let replica = *c < replicas;
+        tasks.push(tokio::spawn(async move {
+            let made = tokio::task::block_in_place(|| {
+                let pace = Pace::new(rate, seconds, seed);
+                if replica {
+                    Ok(make_load(&client, actor, world, engine, seed, &pace, &user))
+                } else {
+                    make_light(&client, actor, world, seed, &pace, &user)
+                }
+            });
+            // Every client reaches the barrier, even one that failed, or the others would wait.
+            start.wait().await;
+            send_load(&client, &lat, made?, Pace::new(rate, seconds, seed)).await
+        }));
+    }
+    start.wait().await;
     eprintln!(
         "loadtest: {} clients joined; sending for {} s",
         clients.len(),
         args.seconds
     );
+    let me_at_start = proc_usage(std::process::id());
     let t0 = Instant::now();
-    let mut tasks = Vec::new();
-    for (s, c, _, actor, client) in &clients {
-        let (client, actor, lat) = (client.clone(), *actor, lat.clone());
-        let seed = args.seed ^ ((*s as u64) << 32) ^ (*c as u64) ^ 0x9e37_79b9_7f4a_7c15;
-        let (rate, seconds, user) = (args.rate, args.seconds, format!("u{c}"));
-        let replica = *c < replicas;
-        tasks.push(tokio::spawn(async move {
-            if replica {
-                play_load(
-                    &client, actor, world, engine, &lat, seed, rate, seconds, &user,
-                )
-                .await
-            } else {
-                play_light(&client, actor, world, &lat, seed, rate, seconds, &user).await
-            }
-        }));
-    }
     let mut sent = 0usize;
     let mut errors = Vec::new();
     for t in tasks {
@@ -605,6 +614,10 @@ async fn run_loadtest(
             (Some(a), Some(b)) => json!(b.0 - a.0),
             _ => json!(null),
         },
+        "loadtest_sending_cpu_s": match (me_at_start, me_after) {
+            (Some(a), Some(b)) => json!(b.0 - a.0),
+            _ => json!(null),
+        },
         "acked_ops": acked_ops,
     }))
 }
@@ -652,31 +665,26 @@ fn send_timed(client: &Client, lat: &Mutex<Latencies>, op: &Op) -> Result<(), St
     client.submit(std::slice::from_ref(op)).map(|_| ())
 }
 
-/// One load-test client: a realistic mix at `rate` ops/s for `seconds`, made against the client's
-/// own ops (folded locally) so that every op is valid whatever the others do.
+/// One load-test client's ops, one slot per tick of its [`Pace`] (`None` where the drawn action
+/// had nothing to act on): a realistic mix made against the client's own ops (folded locally, an
+/// accept runs a whole suggestion), so that every op is valid whatever the others do.
 #[allow(clippy::too_many_arguments)]
-async fn play_load(
+fn make_load(
     client: &Client,
     actor: ActorId,
     world: &World,
     engine: &Engine<'_>,
-    lat: &Mutex<Latencies>,
     seed: u64,
-    rate: f64,
-    seconds: f64,
+    pace: &Pace,
     user: &str,
-) -> Result<usize, String> {
+) -> Vec<Option<Slot>> {
     let digest = world.digest().to_string();
     let mut own = Folder::new(fold_ctx(engine, &digest));
     let mut maker = OpMaker::resume(actor, client.state().doc.ops());
     let mut rng = SplitMix64::new(seed);
     let mix = loadtest_mix();
-    let mut pace = Pace::new(rate, seconds, seed);
-    let mut sent = 0;
-    while pace.next().await {
-        // Making an op folds it (an accept runs a whole suggestion): off the async workers, so that
-        // the other clients' sockets are not held up behind it.
-        let made = tokio::task::block_in_place(|| {
+    (0..pace.n)
+        .map(|_| {
             let action = random_action(&own, &world.db, &mut rng, user, &mix);
             let body = match action {
                 // The local fold below builds the stroke's strips anyway: skip make's own check.
@@ -699,29 +707,62 @@ async fn play_load(
             };
             let op = maker.op(user, now_ms(), body);
             own.push(op.clone()).ok()?;
-            Some(op)
-        });
-        let Some(op) = made else { continue };
-        send_timed(client, lat, &op)?;
+            Some(Slot::Op(op))
+        })
+        .collect()
+}
+
+/// What a load-test client sends on one tick.
+enum Slot {
+    /// An op, made into a change when it leaves (stamped with that time).
+    Op(Op),
+    /// A change made ahead.
+    Change(hairbrush_sync::client::Prepared),
+}
+
+/// Sends the slots of [`make_load`] or [`make_light`] on their ticks.
+async fn send_load(
+    client: &Client,
+    lat: &Mutex<Latencies>,
+    slots: Vec<Option<Slot>>,
+    mut pace: Pace,
+) -> Result<usize, String> {
+    let mut slots = slots.into_iter();
+    let mut sent = 0;
+    while pace.next().await {
+        match slots.next() {
+            Some(Some(Slot::Op(mut op))) => {
+                op.time_ms = now_ms();
+                send_timed(client, lat, &op)?;
+            }
+            Some(Some(Slot::Change(change))) => {
+                if let Ok(mut l) = lat.lock() {
+                    let now = Instant::now();
+                    for id in &change.ops {
+                        l.sent.insert(*id, now);
+                    }
+                }
+                client.send_prepared(change)?;
+            }
+            _ => continue,
+        }
         sent += 1;
     }
     Ok(sent)
 }
 
-/// A send-only load-test client: the same kinds of ops without a local fold (strokes, deforms and
-/// deletes of its own manual strips, undo and redo of its own ops; no accepts, which need a fold and
-/// a suggestion).
-#[allow(clippy::too_many_arguments)]
-async fn play_light(
+/// A send-only load-test client's changes, one slot per tick of its [`Pace`]: the same kinds of
+/// ops without a local fold (strokes, deforms and deletes of its own manual strips, undo and redo
+/// of its own ops; no accepts, which need a fold and a suggestion). A send-only client's document
+/// changes only by its own hand, so its changes are made ahead ([`Client::prepare`]).
+fn make_light(
     client: &Client,
     actor: ActorId,
     world: &World,
-    lat: &Mutex<Latencies>,
     seed: u64,
-    rate: f64,
-    seconds: f64,
+    pace: &Pace,
     user: &str,
-) -> Result<usize, String> {
+) -> Result<Vec<Option<Slot>>, String> {
     use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
     use hairbrush_core::session::{StripId, StrokeRole};
     let radius = world.head.frame().radius;
@@ -730,9 +771,8 @@ async fn play_light(
     let mut manual: Vec<OpId> = Vec::new();
     let mut mine: Vec<OpId> = Vec::new();
     let mut undone: Vec<OpId> = Vec::new();
-    let mut pace = Pace::new(rate, seconds, seed);
-    let mut sent = 0;
-    while pace.next().await {
+    let mut slots = Vec::with_capacity(pace.n);
+    for _ in 0..pace.n {
         let pick = rng.below(100);
         let body = if pick < 46 || (pick < 73 && manual.is_empty()) {
             OpBody::Stroke {
@@ -780,7 +820,10 @@ async fn play_light(
                     undone.push(target);
                     OpBody::Undo { target }
                 }
-                None => continue,
+                None => {
+                    slots.push(None);
+                    continue;
+                }
             }
         } else {
             match undone.pop() {
@@ -788,7 +831,10 @@ async fn play_light(
                     mine.push(target);
                     OpBody::Redo { target }
                 }
-                None => continue,
+                None => {
+                    slots.push(None);
+                    continue;
+                }
             }
         };
         let op = maker.op(user, now_ms(), body);
@@ -802,10 +848,11 @@ async fn play_light(
         if op.body.undo_redo_target().is_none() {
             mine.push(op.id);
         }
-        send_timed(client, lat, &op)?;
-        sent += 1;
+        slots.push(Some(Slot::Change(
+            client.prepare(std::slice::from_ref(&op))?,
+        )));
     }
-    Ok(sent)
+    Ok(slots)
 }
 
 /// `hairbrush loadtest-verify`.

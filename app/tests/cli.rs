@@ -373,6 +373,42 @@ fn bench_suggest_reports_percentiles() {
     );
     assert!(p50 > 0.0 && p99 >= p50, "{report}");
     assert_eq!(report["n_strips"], 250);
+    // The product's classifier by default; merging with half of another style drops strips.
+    assert!(
+        report["classifier"]
+            .as_str()
+            .is_some_and(|c| c.starts_with("pairnet-")),
+        "{report}"
+    );
+    assert!(
+        report["removed_by_merge"].as_u64().unwrap_or(0) > 0,
+        "{report}"
+    );
+    let none = hairbrush(&[
+        "bench",
+        "suggest",
+        "--strips",
+        "250",
+        "--guides",
+        "3",
+        "--runs",
+        "5",
+        "--accepted",
+        "none",
+        "--classifier",
+        "baseline",
+        "--json",
+    ]);
+    assert!(
+        none.status.success(),
+        "{}",
+        String::from_utf8_lossy(&none.stderr)
+    );
+    let none: serde_json::Value = serde_json::from_slice(&none.stdout).expect("json");
+    assert_eq!(none["n_accepted"], 0);
+    assert_eq!(none["removed_by_merge"], 0);
+    assert_eq!(none["n_suggested"], 250);
+    assert_eq!(none["classifier"], "baseline-nearest-strip");
 }
 
 #[test]

@@ -164,16 +164,17 @@ fn benches(c: &mut Criterion) {
         b.iter(|| hairbrush_core::mesh::mesh_strips(&strips, 3).expect("mesh"))
     });
     group.bench_function("fit_style_no_accepted", |b| {
-        b.iter(|| {
-            engine_n
-                .fit_style(style_index, &guides, &[])
-                .expect("fits")
-        })
+        b.iter(|| engine_n.fit_style(style_index, &guides, &[]).expect("fits"))
     });
     group.bench_function("whole_no_accepted", |b| {
         b.iter(|| {
             let s = engine_n
-                .suggest(&guides, &[], &NearestStripBaseline, Some("scalp-medium-left"))
+                .suggest(
+                    &guides,
+                    &[],
+                    &NearestStripBaseline,
+                    Some("scalp-medium-left"),
+                )
                 .expect("suggests");
             black_box(s.mesh(engine_n.config.n_cross).expect("mesh"))
         })

@@ -993,4 +993,33 @@ mod tests {
         let err = Head::from_obj(HM08_HEAD_OBJ, &opts).expect_err("missing group");
         assert!(err.to_string().contains("nope"));
     }
+
+    #[test]
+    fn the_level_set_lower_bound_bounds_the_exact_distance_near_the_surface() {
+        // Near the surface the nearest node lies in the band of exact node distances, so the
+        // bound must not exceed the exact signed distance (1-Lipschitz).
+        let h = head();
+        let cell = h.level_set().cell();
+        let mut rng = SplitMix64::new(11);
+        let mut checked = 0;
+        for s in h.sample_surface(|_, _, _| true, 0.05, 3) {
+            let p = s.position + s.normal * rng.range(-cell, 3.0 * cell);
+            // The bound is floored at zero inside the grid: only its positive values claim anything
+            // (they clear samples against a positive clearance).
+            let bound = h.level_set().lower_bound(p);
+            let exact = h.signed_distance_exact(p);
+            if bound > 0.0 {
+                assert!(
+                    bound <= exact + 1e-5,
+                    "{p:?}: bound {bound} > exact {exact}"
+                );
+                checked += 1;
+            }
+            // And it is not useless: within the half diagonal and the node's error.
+            if exact > 2.0 * cell && bound != f32::NEG_INFINITY {
+                assert!(bound > 0.0, "{p:?}: bound {bound}, exact {exact}");
+            }
+        }
+        assert!(checked > 500, "{checked}");
+    }
 }

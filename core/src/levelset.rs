@@ -33,29 +33,10 @@ pub struct LevelSet {
     /// clearly different directions (a thin part such as an ear, or a sharp fold), where trilinear
     /// interpolation of distances is unreliable.
     thin: Vec<bool>,
-    /// Per node: the signed distance rounded down to a multiple of [`BOUND_QUANTUM`] cells, in one
-    /// byte (`i8::MIN`: further inside than the range). A quarter of the distance grid's size, so
-    /// it stays in a core's cache where the full grid does not: [`LevelSet::lower_bound`], the
-    /// test that clears most samples, reads only this.
-    bound: Vec<i8>,
     /// The node of largest coordinates.
     upper: Vec3,
     /// `1 / cell`.
     inv_cell: f32,
-}
-
-/// Step of the quantised lower-bound grid, in cells (its range is ±16 cells).
-const BOUND_QUANTUM: f32 = 1.0 / 8.0;
-
-/// The quantised lower bound of a signed distance `d` on a grid of spacing `cell`.
-fn quantise_bound(d: f32, cell: f32) -> i8 {
-    let steps = (d / (cell * BOUND_QUANTUM)).floor();
-    if steps.is_nan() || steps < -127.0 {
-        i8::MIN
-    } else {
-        // Saturating: a distance beyond the range keeps the largest code, still a lower bound.
-        steps.min(127.0) as i8
-    }
 }
 
 const UNSET: u32 = u32::MAX;
@@ -244,7 +225,6 @@ impl LevelSet {
                 }
             }
         }
-        let bound = distance.iter().map(|&d| quantise_bound(d, cell)).collect();
         let upper = origin
             + Vec3::new(
                 (dims[0] - 1) as f32,
@@ -261,7 +241,6 @@ impl LevelSet {
             direction,
             nearest_triangle: from,
             thin,
-            bound,
         }
     }
 
@@ -287,7 +266,7 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        self.distance.len() * (4 + 12 + 4 + 1 + 1)
+        self.distance.len() * (4 + 12 + 4)
     }
 
     /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
@@ -379,9 +358,9 @@ impl LevelSet {
         }
     }
 
-    /// A cheap lower bound of the signed distance at `p`: the value of the nearest node (rounded
-    /// down to an eighth of a cell) minus the largest change possible within half a cell diagonal
-    /// (distance fields are 1-Lipschitz). One byte read from a grid small enough to stay cached.
+    /// A cheap lower bound of the signed distance at `p`: the value of the nearest node minus the
+    /// largest change possible within half a cell diagonal (distance fields are 1-Lipschitz). One
+    /// memory read.
     pub fn lower_bound(&self, p: Vec3) -> f32 {
         let upper = self.upper;
         if p.y < self.origin.y + 4.0 * self.cell {
@@ -394,11 +373,7 @@ impl LevelSet {
         let i = (local.x as u32 as usize).min(self.dims[0] - 1);
         let j = (local.y as u32 as usize).min(self.dims[1] - 1);
         let k = (local.z as u32 as usize).min(self.dims[2] - 1);
-        let code = self.bound[i + self.dims[0] * (j + self.dims[1] * k)];
-        if code == i8::MIN {
-            return f32::NEG_INFINITY;
-        }
-        let d = f32::from(code) * (self.cell * BOUND_QUANTUM);
+        let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];
         // Both are lower bounds: the field is 1-Lipschitz, and the head lies inside the grid.
         let off = out.length();
         (d - 0.87 * self.cell - off).max(off)

@@ -106,6 +106,40 @@ pub enum ClientEvent<'a> {
     Disconnected(&'a str),
 }
 
+/// Whether this client may send changes.
+fn writable(st: &ClientState) -> Result<(), String> {
+    if let Some(f) = &st.fatal {
+        return Err(format!("the client stopped: {f}"));
+    }
+    if st.role.as_deref() == Some("viewer") {
+        return Err("this token is a viewer's: viewers cannot change the session".into());
+    }
+    Ok(())
+}
+
+/// Keeps a change pending until acknowledged and sends it now if connected.
+fn queue(st: &mut ClientState, change: Prepared) -> [u8; 32] {
+    let Prepared { hash, bytes, ops } = change;
+    st.pending.push((hash, bytes.clone(), ops));
+    if let Some(out) = &st.out {
+        let _ = out.send(WsMessage::Binary(Bytes::from(
+            Message::Changes(vec![bytes]).encode(),
+        )));
+    }
+    hash
+}
+
+/// A change made by [`Client::prepare`], not sent yet.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Its hash.
+    pub hash: [u8; 32],
+    /// Its bytes.
+    pub bytes: Vec<u8>,
+    /// The ops it carries.
+    pub ops: Vec<OpId>,
+}
+
 /// Called from the client's task for each event; keep it short.
 pub type Observer = Arc<dyn Fn(&ClientEvent<'_>) + Send + Sync>;
 
@@ -141,6 +175,8 @@ pub struct ClientState {
 
 struct Shared {
     state: Mutex<ClientState>,
+    /// Whether remote changes are applied ([`ClientConfig::apply_remote`]).
+    apply_remote: bool,
     observer: Option<Observer>,
     stop: tokio::sync::watch::Sender<bool>,
     kill: tokio::sync::Notify,
@@ -170,6 +206,7 @@ impl Client {
         let doc = SessionDoc::new(&session, cfg.actor)?;
         let (stop, _) = tokio::sync::watch::channel(false);
         let shared = Arc::new(Shared {
+            apply_remote: cfg.apply_remote,
             state: Mutex::new(ClientState {
                 doc,
                 pending: Vec::new(),
@@ -205,22 +242,44 @@ impl Client {
     /// connection is back). Returns the change hash.
     pub fn submit(&self, ops: &[Op]) -> Result<[u8; 32], String> {
         let mut st = lock(&self.shared);
-        if let Some(f) = &st.fatal {
-            return Err(format!("the client stopped: {f}"));
-        }
-        if st.role.as_deref() == Some("viewer") {
-            return Err("this token is a viewer's: viewers cannot change the session".into());
-        }
+        writable(&st)?;
         let (hash, bytes) = st.doc.append_change(ops).map_err(|e| e.to_string())?;
-        let hash = hash.0;
-        st.pending
-            .push((hash, bytes.clone(), ops.iter().map(|o| o.id).collect()));
-        if let Some(out) = &st.out {
-            let _ = out.send(WsMessage::Binary(Bytes::from(
-                Message::Changes(vec![bytes]).encode(),
-            )));
+        Ok(queue(
+            &mut st,
+            Prepared {
+                hash: hash.0,
+                bytes,
+                ops: ops.iter().map(|o| o.id).collect(),
+            },
+        ))
+    }
+
+    /// For a send-only client (`apply_remote: false`, whose document changes only by its own
+    /// hand): appends ops to the local document as one change now, to be sent later with
+    /// [`Client::send_prepared`], in the order prepared. A client that does the editor's work
+    /// ahead (a load generator, an offline import) keeps it out of the moment of sending.
+    pub fn prepare(&self, ops: &[Op]) -> Result<Prepared, String> {
+        if self.shared.apply_remote {
+            return Err(
+                "only a send-only client prepares changes: a full replica syncs its whole \
+                 document, prepared changes included"
+                    .into(),
+            );
         }
-        Ok(hash)
+        let mut st = lock(&self.shared);
+        let (hash, bytes) = st.doc.append_change(ops).map_err(|e| e.to_string())?;
+        Ok(Prepared {
+            hash: hash.0,
+            bytes,
+            ops: ops.iter().map(|o| o.id).collect(),
+        })
+    }
+
+    /// Sends a change made by [`Client::prepare`] (or queues it until the connection is back).
+    pub fn send_prepared(&self, prepared: Prepared) -> Result<[u8; 32], String> {
+        let mut st = lock(&self.shared);
+        writable(&st)?;
+        Ok(queue(&mut st, prepared))
     }
 
     /// Sends a raw message (tests of the server's refusals use it).
@@ -536,7 +595,11 @@ where
                 st.reconnects += 1;
                 drop(st);
                 emit(shared, ClientEvent::Connected { reconnects });
-                continue;
+                if !server_done {
+                    continue;
+                }
+                // A send-only client has nothing to catch up: done now, not when the next
+                // message happens to arrive (in a quiet room, none may).
             }
             Message::Sync(m) => {
                 let n = peer
