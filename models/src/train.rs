@@ -33,7 +33,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             seed: 1,
-            epochs: 120,
+            epochs: 240,
             steps_per_epoch: 100,
             batch: 64,
             learning_rate: 2e-3,
