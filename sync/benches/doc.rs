@@ -2,9 +2,8 @@
 //! (parse, automerge apply, patches, op decode), on documents of growing size.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker, StrokeRole};
+use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker};
 use hairbrush_sync::{SessionDoc, parse_changes};
 use std::hint::black_box;
 
@@ -18,19 +17,7 @@ fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
             )
         })
         .collect();
-    maker.op(
-        user,
-        u64::from(k),
-        OpBody::Stroke {
-            role: StrokeRole::Guide,
-            stroke: Stroke {
-                brush: BrushKind::Free,
-                mirror: false,
-                points,
-                params: BrushParams::default(),
-            },
-        },
-    )
+    maker.op(user, u64::from(k), OpBody::free_guide(points))
 }
 
 fn bench(c: &mut Criterion) {

@@ -1,9 +1,8 @@
 //! The session document: replicas that start apart share one op list, sync to the same order, and
 //! refuse corrupt bytes.
 
-use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker, StrokeRole};
+use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker};
 use hairbrush_sync::{SessionDoc, SyncPeer};
 
 fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
@@ -11,15 +10,7 @@ fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
     maker.op(
         user,
         u64::from(k),
-        OpBody::Stroke {
-            role: StrokeRole::Guide,
-            stroke: Stroke {
-                brush: BrushKind::Free,
-                mirror: false,
-                points: vec![Vec3::new(x, 8.0, 0.5), Vec3::new(x, 7.5, 0.6)],
-                params: BrushParams::default(),
-            },
-        },
+        OpBody::free_guide(vec![Vec3::new(x, 8.0, 0.5), Vec3::new(x, 7.5, 0.6)]),
     )
 }
 

@@ -6,9 +6,8 @@
 
 use futures_util::{SinkExt, StreamExt};
 use hairbrush_app::store_log::SqliteLog;
-use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, Op, OpBody, OpId, OpMaker, StripId, StrokeRole};
+use hairbrush_core::session::{ActorId, Op, OpBody, OpId, OpMaker, StripId};
 use hairbrush_storage::{Role, Store};
 use hairbrush_sync::SessionDoc;
 use hairbrush_sync::client::Client;
@@ -69,25 +68,13 @@ async fn good_client_still_served(s: &Setup, k: u32) {
     let op = OpMaker::resume(ActorId::for_name("bo-device"), &ops).op(
         "bo",
         u64::from(k),
-        stroke_body(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
+        OpBody::free_guide(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
     );
     s.good.submit(&[op]).expect("submit");
     s.good
         .wait_caught_up(Duration::from_secs(10))
         .await
         .expect("the good client's op is acknowledged");
-}
-
-fn stroke_body(points: Vec<Vec3>) -> OpBody {
-    OpBody::Stroke {
-        role: StrokeRole::Guide,
-        stroke: Stroke {
-            brush: BrushKind::Free,
-            mirror: false,
-            points,
-            params: BrushParams::default(),
-        },
-    }
 }
 
 /// A raw WebSocket, or the HTTP status and body that refused it.
@@ -257,7 +244,7 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
                 1,
                 "ana",
                 ana,
-                stroke_body(vec![
+                OpBody::free_guide(vec![
                     Vec3::new(f32::NAN, 8.0, 0.5),
                     Vec3::new(0.0, 7.0, 0.5),
                 ]),
@@ -272,7 +259,7 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
                 1,
                 "ana",
                 ana,
-                stroke_body(vec![
+                OpBody::free_guide(vec![
                     Vec3::new(0.0, f32::INFINITY, 0.5),
                     Vec3::new(0.0, 7.0, 0.5),
                 ]),
@@ -287,7 +274,7 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
                 1,
                 "ana",
                 ana,
-                stroke_body(
+                OpBody::free_guide(
                     (0..100_001)
                         .map(|i| Vec3::new(0.0, 8.0, i as f32 * 1e-5))
                         .collect(),
@@ -300,7 +287,7 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
         ("garbage op bytes", vec![1, 2, 3, 4, 5], "op"),
         (
             "someone else's name",
-            stroke_op(1, "bo", ana, stroke_body(line.clone()))
+            stroke_op(1, "bo", ana, OpBody::free_guide(line.clone()))
                 .encode()
                 .expect("encode"),
             "authored by",
@@ -311,7 +298,7 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
                 1,
                 "ana",
                 ActorId::for_name("bo-device"),
-                stroke_body(line.clone()),
+                OpBody::free_guide(line.clone()),
             )
             .encode()
             .expect("encode"),
@@ -378,14 +365,14 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
     let mut doc = replica(&s, ana).await;
     // The first change is never sent: the second depends on it.
     doc.append_unchecked(vec![
-        stroke_op(1, "ana", ana, stroke_body(line.clone()))
+        stroke_op(1, "ana", ana, OpBody::free_guide(line.clone()))
             .encode()
             .expect("encode"),
     ])
     .expect("change");
     let second = doc
         .append_unchecked(vec![
-            stroke_op(2, "ana", ana, stroke_body(line.clone()))
+            stroke_op(2, "ana", ana, OpBody::free_guide(line.clone()))
                 .encode()
                 .expect("encode"),
         ])
@@ -471,7 +458,7 @@ async fn viewers_receive_everything_but_their_changes_are_refused() {
     let op = OpMaker::new(ActorId::for_name("sup-device")).op(
         "sup",
         0,
-        stroke_body(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
+        OpBody::free_guide(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
     );
     let err = viewer
         .submit(std::slice::from_ref(&op))
@@ -590,7 +577,7 @@ async fn a_peer_that_stops_draining_is_dropped_without_holding_up_the_room() {
         let op = OpMaker::resume(ActorId::for_name("bo-device"), &ops).op(
             "bo",
             k,
-            stroke_body(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
+            OpBody::free_guide(vec![Vec3::new(0.1, 8.4, 0.6), Vec3::new(0.15, 8.0, 0.8)]),
         );
         good.submit(&[op]).expect("submit");
         good.wait_caught_up(Duration::from_secs(10))

@@ -2,9 +2,8 @@
 //! document at once), sends them later in order, and the relay stores them; a full replica may
 //! not prepare (its sync would leak them early).
 
-use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
 use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, OpBody, OpMaker, StrokeRole};
+use hairbrush_core::session::{ActorId, OpBody, OpMaker};
 use hairbrush_storage::Role;
 use hairbrush_sync::client::{Client, ClientConfig};
 use hairbrush_sync::relay::RelayConfig;
@@ -13,15 +12,7 @@ use std::time::Duration;
 
 fn stroke(k: u32) -> OpBody {
     let x = 0.05 * k as f32;
-    OpBody::Stroke {
-        role: StrokeRole::Guide,
-        stroke: Stroke {
-            brush: BrushKind::Free,
-            mirror: false,
-            points: vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x + 0.05, 8.0, 0.8)],
-            params: BrushParams::default(),
-        },
-    }
+    OpBody::free_guide(vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x + 0.05, 8.0, 0.8)])
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

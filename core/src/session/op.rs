@@ -185,6 +185,19 @@ pub enum OpBody {
 }
 
 impl OpBody {
+    /// A guide stroke drawn with the free brush, no mirror, default parameters.
+    pub fn free_guide(points: Vec<Vec3>) -> Self {
+        OpBody::Stroke {
+            role: StrokeRole::Guide,
+            stroke: Stroke {
+                brush: crate::brush::BrushKind::Free,
+                mirror: false,
+                points,
+                params: crate::brush::BrushParams::default(),
+            },
+        }
+    }
+
     /// The kind's name, as the script format spells it.
     pub fn kind(&self) -> &'static str {
         match self {
