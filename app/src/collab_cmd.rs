@@ -657,11 +657,19 @@ impl Pace {
     }
 }
 
-/// Notes when an op leaves (for the latency of its arrival elsewhere) and submits it.
-fn send_timed(client: &Client, lat: &Mutex<Latencies>, op: &Op) -> Result<(), String> {
+/// Notes when ops leave (for the latency of their arrival elsewhere).
+fn note_sent(lat: &Mutex<Latencies>, ids: impl IntoIterator<Item = OpId>) {
     if let Ok(mut l) = lat.lock() {
-        l.sent.insert(op.id, Instant::now());
+        let now = Instant::now();
+        for id in ids {
+            l.sent.insert(id, now);
+        }
     }
+}
+
+/// Notes when an op leaves and submits it.
+fn send_timed(client: &Client, lat: &Mutex<Latencies>, op: &Op) -> Result<(), String> {
+    note_sent(lat, [op.id]);
     client.submit(std::slice::from_ref(op)).map(|_| ())
 }
 
@@ -736,12 +744,7 @@ async fn send_load(
                 send_timed(client, lat, &op)?;
             }
             Some(Some(Slot::Change(change))) => {
-                if let Ok(mut l) = lat.lock() {
-                    let now = Instant::now();
-                    for id in &change.ops {
-                        l.sent.insert(*id, now);
-                    }
-                }
+                note_sent(lat, change.ops.iter().copied());
                 client.send_prepared(change)?;
             }
             _ => continue,

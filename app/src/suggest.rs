@@ -121,7 +121,7 @@ pub struct BenchSpec {
 pub fn run_bench(
     head: &Head,
     db: &Database,
-    spec_: &BenchSpec,
+    bench: &BenchSpec,
     classifier: &dyn StyleClassifier,
 ) -> Result<serde_json::Value> {
     let BenchSpec {
@@ -129,7 +129,7 @@ pub fn run_bench(
         n_guides,
         runs,
         with_accepted,
-    } = *spec_;
+    } = *bench;
     let spec = scalp::specs()
         .into_iter()
         .find(|s| s.id == "medium-left")

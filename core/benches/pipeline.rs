@@ -28,6 +28,21 @@ fn guides_of(style: &hairbrush_core::db::Style, k: usize) -> Vec<Strip> {
         .collect()
 }
 
+/// `db` with the style at `slot` replaced by `spec` generated at `n` strips.
+fn with_sized_style(
+    head: &Head,
+    db: &Database,
+    spec: &scalp::ScalpSpec,
+    slot: usize,
+    n: usize,
+) -> Database {
+    let mut sized = scalp::generate_sized(head, spec, 77, Some(n)).expect("sized");
+    sized.clusters = cluster::representative_clusters(&sized);
+    let mut db = db.clone();
+    db.styles[slot] = sized;
+    db
+}
+
 fn benches(c: &mut Criterion) {
     let head = Head::hm08().expect("head");
     let db = Database::generate(&head, DEFAULT_SEED).expect("db");
@@ -86,10 +101,7 @@ fn benches(c: &mut Criterion) {
     let mut group = c.benchmark_group("suggest");
     group.sample_size(30);
     for n in [250usize, 500, 1000, 2000] {
-        let mut sized = scalp::generate_sized(&head, &spec, 77, Some(n)).expect("sized");
-        sized.clusters = cluster::representative_clusters(&sized);
-        let mut db_n = db.clone();
-        db_n.styles[style_index] = sized;
+        let db_n = with_sized_style(&head, &db, &spec, style_index, n);
         let engine = Engine::new(&head, &db_n, SuggestConfig::default());
         let guides = guides_of(&db_n.styles[style_index], 6);
         group.throughput(Throughput::Elements(n as u64));
@@ -123,10 +135,7 @@ fn benches(c: &mut Criterion) {
     // accepted hair (the first suggestion of a session: nothing merged away).
     let mut group = c.benchmark_group("stages_2000");
     group.sample_size(30);
-    let mut sized = scalp::generate_sized(&head, &spec, 77, Some(2000)).expect("sized");
-    sized.clusters = cluster::representative_clusters(&sized);
-    let mut db_n = db.clone();
-    db_n.styles[style_index] = sized;
+    let db_n = with_sized_style(&head, &db, &spec, style_index, 2000);
     let engine_n = Engine::new(&head, &db_n, SuggestConfig::default());
     let sized = &db_n.styles[style_index];
     let guides = guides_of(sized, 6);

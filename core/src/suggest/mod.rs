@@ -317,24 +317,11 @@ impl<'a> Engine<'a> {
             alpha: vec![0.0; n_models],
             s: 0.0,
         };
-        // Merging with accepted hair: the occupancy grid depends only on the accepted strips.
-        let occupancy = (!accepted.is_empty()).then(|| {
-            merge::Occupancy::of_axes(
-                &self.head.frame(),
-                self.config.merge_cell_relative * self.head.frame().radius,
-                accepted.iter().map(|s| &s.points),
-            )
-        });
-        // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
-        // accepted hair, push it out of the head and frame it.
-        let mut strips = Vec::with_capacity(n);
-        let mut source = Vec::with_capacity(n);
-        let mut inside_head = 0usize;
-        let mut removed_by_merge = 0usize;
-        let mut guide_fit = 0.0;
-        let mut resolved_keys = vec![None; key_fits.len()];
-        for j in 0..n {
-            let mut axis = if let Some(k) = key_of[j] {
+        // One strip's final axis before merging and collision: a key strip's own blend plus its
+        // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend, and
+        // propagated displacements (eq. 8).
+        let mut deform_strip = |j: usize| -> Axis {
+            if let Some(k) = key_of[j] {
                 let mut axis = blend_strip(j, &key_fits[k].coefficients);
                 for (p, d) in axis.iter_mut().zip(&displacements[k]) {
                     *p += *d;
@@ -385,17 +372,36 @@ impl<'a> Engine<'a> {
                     }
                 }
                 axis
-            };
+            }
+        };
+        // Merging with accepted hair: the occupancy grid depends only on the accepted strips.
+        let occupancy = (!accepted.is_empty()).then(|| {
+            merge::Occupancy::of_axes(
+                &self.head.frame(),
+                self.config.merge_cell_relative * self.head.frame().radius,
+                accepted.iter().map(|s| &s.points),
+            )
+        });
+        // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
+        // accepted hair, push it out of the head and frame it.
+        let mut strips = Vec::with_capacity(n);
+        let mut source = Vec::with_capacity(n);
+        let mut inside_head = 0usize;
+        let mut removed_by_merge = 0usize;
+        let mut guide_fit = 0.0;
+        let mut resolved_keys = vec![None; key_fits.len()];
+        for (j, key) in key_of.iter().enumerate() {
+            let mut axis = deform_strip(j);
             let keep = occupancy
                 .as_ref()
                 .is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
             removed_by_merge += usize::from(!keep);
-            if !keep && key_of[j].is_none() {
+            if !keep && key.is_none() {
                 continue;
             }
             let info = &style.strips[j];
             inside_head += self.head.resolve_axis_collision(&mut axis, info.clearance);
-            if let Some(k) = key_of[j] {
+            if let Some(k) = *key {
                 resolved_keys[k] = Some(axis);
                 if !keep {
                     continue;
