@@ -431,8 +431,10 @@ impl Store {
         let mut tx: Transaction<'_, Sqlite> = self.pool.begin().await.map_err(&err)?;
         let stored_ms = now_ms();
         // Few statements per transaction, whatever the number of sessions: each statement is a
-        // round trip to sqlx's SQLite thread. One query for the sessions' last seqs, one for the
-        // existence of sessions without changes, then many rows per insert.
+        // round trip to sqlx's SQLite thread. One query gives each session's existence and last
+        // seq: the correlated `MAX` is one descent of the primary key per session (a grouped
+        // `MAX` over `IN (…)` walked every change of those sessions, blobs included, and grew
+        // with the log), then many rows per insert.
         let distinct: Vec<&str> = batch
             .iter()
             .map(|(s, _)| *s)
@@ -443,7 +445,8 @@ impl Store {
         let placeholders = |n: usize| vec!["?"; n].join(", ");
         for group in distinct.chunks(500) {
             let sql = format!(
-                "SELECT session_id, MAX(seq) FROM changes WHERE session_id IN ({}) GROUP BY session_id",
+                "SELECT s.id, (SELECT MAX(seq) FROM changes WHERE session_id = s.id) \
+                 FROM sessions s WHERE s.id IN ({})",
                 placeholders(group.len())
             );
             // Only placeholders are added to the text; every value is bound.
@@ -453,41 +456,16 @@ impl Store {
             }
             for row in q.fetch_all(&mut *tx).await.map_err(&err)? {
                 let id: String = row.try_get(0).map_err(&err)?;
-                let max: i64 = row.try_get(1).map_err(&err)?;
+                let max: Option<i64> = row.try_get(1).map_err(&err)?;
                 if let Some(s) = group.iter().find(|s| **s == id) {
-                    last.insert(s, max);
+                    last.insert(s, max.unwrap_or(0));
                 }
             }
-            let fresh: Vec<&str> = group
-                .iter()
-                .copied()
-                .filter(|s| !last.contains_key(s))
-                .collect();
-            if !fresh.is_empty() {
-                let sql = format!(
-                    "SELECT id FROM sessions WHERE id IN ({})",
-                    placeholders(fresh.len())
-                );
-                let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-                for s in &fresh {
-                    q = q.bind(*s);
-                }
-                let found: Vec<String> = q
-                    .fetch_all(&mut *tx)
-                    .await
-                    .map_err(&err)?
-                    .iter()
-                    .filter_map(|r| r.try_get(0).ok())
-                    .collect();
-                for s in fresh {
-                    if !found.iter().any(|f| f == s) {
-                        return Err(StorageError::NotFound {
-                            what: "session",
-                            id: s.to_string(),
-                        });
-                    }
-                    last.insert(s, 0);
-                }
+            if let Some(missing) = group.iter().find(|s| !last.contains_key(*s)) {
+                return Err(StorageError::NotFound {
+                    what: "session",
+                    id: missing.to_string(),
+                });
             }
         }
         let mut out = Vec::with_capacity(batch.len());
