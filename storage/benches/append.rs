@@ -3,7 +3,7 @@
 //! size of a drawn stroke). Durable commits (WAL, `synchronous = FULL`): the fsync is part of it.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use hairbrush_storage::Store;
+use hairbrush_storage::{BatchEntry, Store};
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
@@ -39,7 +39,7 @@ fn bench(c: &mut Criterion) {
             (store, ids)
         });
         let one: &[(&[u8], i64)] = &[(change.as_slice(), 1)];
-        let batch: Vec<(&str, &[(&[u8], i64)])> = ids.iter().map(|id| (id.as_str(), one)).collect();
+        let batch: Vec<BatchEntry<'_>> = ids.iter().map(|id| (id.as_str(), one)).collect();
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
             b.iter(|| black_box(rt.block_on(store.append_batch(&batch)).expect("append")))
         });
