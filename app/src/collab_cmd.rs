@@ -374,6 +374,24 @@ pub fn op_key(session: &str, id: &OpId) -> String {
     format!("{session}:{actor}:{}", id.seq)
 }
 
+/// The p99 of the ops sent in each second of the window (a spike shows where it happened).
+fn latency_by_second(timed: &[(Instant, f64)], t0: Instant) -> Vec<f64> {
+    let mut per: Vec<Vec<f64>> = Vec::new();
+    for (sent, ms) in timed {
+        let k = sent.saturating_duration_since(t0).as_secs() as usize;
+        if per.len() <= k {
+            per.resize_with(k + 1, Vec::new);
+        }
+        per[k].push(*ms);
+    }
+    per.into_iter()
+        .map(|mut v| {
+            v.sort_by(f64::total_cmp);
+            (percentile(&v, 0.99) * 10.0).round() / 10.0
+        })
+        .collect()
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -444,7 +462,8 @@ pub fn loadtest(args: &LoadtestArgs) -> Result<()> {
 
 struct Latencies {
     sent: HashMap<OpId, Instant>,
-    samples: Vec<f64>,
+    /// (when the op was sent, its visible latency in ms).
+    samples: Vec<(Instant, f64)>,
 }
 
 async fn run_loadtest(
@@ -486,7 +505,8 @@ async fn run_loadtest(
                     if let Ok(mut l) = l.lock() {
                         for id in *ids {
                             if let Some(t) = l.sent.get(id).copied() {
-                                l.samples.push(now.duration_since(t).as_secs_f64() * 1e3);
+                                l.samples
+                                    .push((t, now.duration_since(t).as_secs_f64() * 1e3));
                             }
                         }
                     }
@@ -581,7 +601,9 @@ async fn run_loadtest(
         .values()
         .filter(|v| v[..replicas].iter().any(|n| *n != v[0]))
         .count();
-    let mut samples = lat.lock().map(|l| l.samples.clone()).unwrap_or_default();
+    let timed = lat.lock().map(|l| l.samples.clone()).unwrap_or_default();
+    let by_second = latency_by_second(&timed, t0);
+    let mut samples: Vec<f64> = timed.iter().map(|s| s.1).collect();
     samples.sort_by(f64::total_cmp);
     let server_after = args.server_pid.and_then(proc_usage);
     let me_after = proc_usage(std::process::id());
@@ -595,6 +617,7 @@ async fn run_loadtest(
         "p99_ms": percentile(&samples, 0.99),
         "max_ms": samples.last().copied().unwrap_or(0.0),
         "deliveries": samples.len(),
+        "p99_ms_by_second": by_second,
         "expected_deliveries": expected_deliveries,
         "reconnects": reconnects,
         "sessions": args.sessions,

@@ -188,6 +188,9 @@ fn now_ms() -> i64 {
 /// One session's part of a batch append: the session id and its `(change bytes, n_ops)`.
 pub type BatchEntry<'a> = (&'a str, &'a [(&'a [u8], i64)]);
 
+/// One row of a batch append: its entry in the batch, session, n_ops and change bytes.
+type BatchRow<'a> = (usize, &'a str, i64, &'a [u8]);
+
 /// SHA-256 (hex) of a token: what the database keeps.
 pub fn hash_token(token: &str) -> String {
     Sha256::digest(token.as_bytes())
@@ -427,63 +430,41 @@ impl Store {
                 });
             }
         }
-        let err = self.db_error("append changes");
-        let mut tx: Transaction<'_, Sqlite> = self.pool.begin().await.map_err(&err)?;
-        let stored_ms = now_ms();
-        // Few statements per transaction, whatever the number of sessions: each statement is a
-        // round trip to sqlx's SQLite thread. One query gives each session's existence and last
-        // seq: the correlated `MAX` is one descent of the primary key per session (a grouped
-        // `MAX` over `IN (…)` walked every change of those sessions, blobs included, and grew
-        // with the log), then many rows per insert.
-        let distinct: Vec<&str> = batch
+        let rows: Vec<BatchRow<'_>> = batch
             .iter()
-            .map(|(s, _)| *s)
-            .collect::<std::collections::BTreeSet<_>>()
-            .into_iter()
+            .enumerate()
+            .flat_map(|(e, (session, changes))| {
+                changes.iter().map(move |(b, n)| (e, *session, *n, *b))
+            })
             .collect();
-        let mut last: std::collections::BTreeMap<&str, i64> = std::collections::BTreeMap::new();
-        let placeholders = |n: usize| vec!["?"; n].join(", ");
-        for group in distinct.chunks(500) {
-            let sql = format!(
-                "SELECT s.id, (SELECT MAX(seq) FROM changes WHERE session_id = s.id) \
-                 FROM sessions s WHERE s.id IN ({})",
-                placeholders(group.len())
-            );
-            // Only placeholders are added to the text; every value is bound.
-            let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-            for s in group {
-                q = q.bind(*s);
-            }
-            for row in q.fetch_all(&mut *tx).await.map_err(&err)? {
-                let id: String = row.try_get(0).map_err(&err)?;
-                let max: Option<i64> = row.try_get(1).map_err(&err)?;
-                if let Some(s) = group.iter().find(|s| **s == id) {
-                    last.insert(s, max.unwrap_or(0));
-                }
-            }
-            if let Some(missing) = group.iter().find(|s| !last.contains_key(*s)) {
-                return Err(StorageError::NotFound {
-                    what: "session",
-                    id: missing.to_string(),
-                });
-            }
+        let mut out: Vec<Vec<i64>> = batch
+            .iter()
+            .map(|(_, c)| Vec::with_capacity(c.len()))
+            .collect();
+        if rows.is_empty() {
+            return Ok(out);
         }
-        let mut out = Vec::with_capacity(batch.len());
-        let mut rows: Vec<(&str, i64, i64, &[u8])> = Vec::new();
-        for (session, changes) in batch {
-            let mut seqs = Vec::with_capacity(changes.len());
-            let seq = last.entry(session).or_insert(0);
-            for (bytes, n_ops) in changes.iter() {
-                *seq += 1;
-                seqs.push(*seq);
-                rows.push((session, *seq, *n_ops, bytes));
-            }
-            out.push(seqs);
-        }
+        let err = self.db_error("append changes");
+        let stored_ms = now_ms();
+        // One statement per 512 rows, and a batch of one statement needs no explicit transaction:
+        // every statement is a round trip to sqlx's SQLite thread, and on a busy machine each
+        // round trip can wait for a scheduler slice. The statement numbers each session's rows
+        // after that session's last seq (one descent of the primary key per row; SQLite runs a
+        // SELECT that reads the table it inserts into to completion first, so the rows of one
+        // statement do not see each other) and returns the seqs it gave.
         const ROWS: usize = 512;
-        for chunk in rows.chunks(ROWS) {
+        let chunks: Vec<&[BatchRow<'_>]> = rows.chunks(ROWS).collect();
+        let mut tx: Option<Transaction<'_, Sqlite>> = if chunks.len() > 1 {
+            Some(self.pool.begin().await.map_err(&err)?)
+        } else {
+            None
+        };
+        for chunk in chunks {
             let mut sql = String::from(
-                "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) VALUES ",
+                "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) \
+                 SELECT v.column1, \
+                 COALESCE((SELECT MAX(c.seq) FROM changes c WHERE c.session_id = v.column1), 0) \
+                 + v.column2, v.column3, v.column4, v.column5 FROM (VALUES ",
             );
             for k in 0..chunk.len() {
                 sql.push_str(if k == 0 {
@@ -492,19 +473,76 @@ impl Store {
                     ", (?, ?, ?, ?, ?)"
                 });
             }
+            sql.push_str(") AS v RETURNING session_id, seq");
+            // Each row's place among its session's rows of this statement, from 1.
+            let mut nth: std::collections::BTreeMap<&str, i64> = std::collections::BTreeMap::new();
+            let places: Vec<i64> = chunk
+                .iter()
+                .map(|(_, session, _, _)| {
+                    let k = nth.entry(session).or_insert(0);
+                    *k += 1;
+                    *k
+                })
+                .collect();
+            // Only placeholders are added to the text; every value is bound.
             let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
-            for (session, seq, n_ops, bytes) in chunk {
+            for ((_, session, n_ops, bytes), k) in chunk.iter().zip(&places) {
                 q = q
                     .bind(*session)
-                    .bind(*seq)
+                    .bind(*k)
                     .bind(*n_ops)
                     .bind(*bytes)
                     .bind(stored_ms);
             }
-            q.execute(&mut *tx).await.map_err(&err)?;
+            let returned = match tx.as_mut() {
+                Some(t) => q.fetch_all(&mut **t).await,
+                None => q.fetch_all(&self.pool).await,
+            };
+            let returned = match returned {
+                Ok(r) => r,
+                Err(e) => {
+                    drop(tx);
+                    return Err(self.missing_session(batch).await.unwrap_or_else(|| err(e)));
+                }
+            };
+            // The lowest seq each session got is its last seq before this statement, plus 1.
+            let mut first: std::collections::BTreeMap<String, i64> =
+                std::collections::BTreeMap::new();
+            for row in &returned {
+                let id: String = row.try_get(0).map_err(&err)?;
+                let seq: i64 = row.try_get(1).map_err(&err)?;
+                let f = first.entry(id).or_insert(seq);
+                *f = (*f).min(seq);
+            }
+            if returned.len() != chunk.len() {
+                return Err(StorageError::Db {
+                    path: self.path.clone(),
+                    message: format!(
+                        "append changes: {} rows inserted, {} expected",
+                        returned.len(),
+                        chunk.len()
+                    ),
+                });
+            }
+            for ((e, session, _, _), k) in chunk.iter().zip(&places) {
+                let base = first.get(*session).copied().unwrap_or(1) - 1;
+                out[*e].push(base + k);
+            }
         }
-        tx.commit().await.map_err(&err)?;
+        if let Some(t) = tx {
+            t.commit().await.map_err(&err)?;
+        }
         Ok(out)
+    }
+
+    /// The first session of `batch` that does not exist, as the error to report.
+    async fn missing_session(&self, batch: &[BatchEntry<'_>]) -> Option<StorageError> {
+        for (session, _) in batch {
+            if let Err(e @ StorageError::NotFound { .. }) = self.session(session).await {
+                return Some(e);
+            }
+        }
+        None
     }
 
     /// A session's changes after `after_seq`, in order.

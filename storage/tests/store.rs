@@ -1,7 +1,7 @@
 //! The store: sessions, the change log in order, snapshots, tokens with roles, and clear errors for
 //! unknown sessions and damaged database files.
 
-use hairbrush_storage::{Role, Snapshot, StorageError, Store};
+use hairbrush_storage::{BatchEntry, Role, Snapshot, StorageError, Store};
 use std::path::PathBuf;
 
 fn temp_db(name: &str) -> PathBuf {
@@ -189,4 +189,59 @@ async fn a_batch_across_sessions_is_one_transaction_with_per_session_seqs() {
         .expect_err("refused");
     assert!(matches!(err, StorageError::NotFound { .. }), "{err}");
     assert_eq!(bytes(&a).await.len(), 4);
+}
+
+#[tokio::test]
+async fn a_batch_larger_than_one_statement_numbers_every_session_on_from_its_last_seq() {
+    let path = temp_db("big-batch");
+    let store = Store::open(&path).await.expect("opens");
+    let a = store.create_session("a").await.expect("session").id;
+    let b = store.create_session("b").await.expect("session").id;
+    store
+        .append_changes(&a, &[(b"a0", 1)])
+        .await
+        .expect("append");
+    // 1,300 rows in three statements, the two sessions interleaved entry by entry.
+    let bodies: Vec<Vec<u8>> = (0..1300).map(|k: u32| k.to_le_bytes().to_vec()).collect();
+    let pairs: Vec<Vec<(&[u8], i64)>> = bodies
+        .chunks(10)
+        .map(|c| c.iter().map(|b| (b.as_slice(), 1)).collect())
+        .collect();
+    let batch: Vec<BatchEntry<'_>> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            (
+                if k % 2 == 0 { a.as_str() } else { b.as_str() },
+                p.as_slice(),
+            )
+        })
+        .collect();
+    let seqs = store.append_batch(&batch).await.expect("batch");
+    let (mut next_a, mut next_b) = (2, 1);
+    for (k, s) in seqs.iter().enumerate() {
+        let next = if k % 2 == 0 { &mut next_a } else { &mut next_b };
+        assert_eq!(*s, (*next..*next + 10).collect::<Vec<i64>>(), "entry {k}");
+        *next += 10;
+    }
+    let stored = store.changes_after(&a, 1).await.expect("changes");
+    assert_eq!(stored.len(), 650);
+    for (k, c) in stored.iter().enumerate() {
+        let entry = 2 * (k / 10);
+        assert_eq!(c.seq, k as i64 + 2);
+        assert_eq!(c.bytes, bodies[entry * 10 + k % 10], "change {k}");
+    }
+    // An unknown session after the first statement's rows: the transaction stores nothing.
+    let mut late = batch.clone();
+    late.push(("nosuch", pairs[0].as_slice()));
+    let err = store.append_batch(&late).await.expect_err("refused");
+    assert!(matches!(err, StorageError::NotFound { .. }), "{err}");
+    assert_eq!(
+        store.changes_after(&a, 0).await.expect("changes").len(),
+        651
+    );
+    assert_eq!(
+        store.changes_after(&b, 0).await.expect("changes").len(),
+        650
+    );
 }
