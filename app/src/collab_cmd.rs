@@ -538,11 +538,24 @@ async fn run_loadtest(
         tasks.push(tokio::spawn(async move {
             let made = tokio::task::block_in_place(|| {
                 let pace = Pace::new(rate, seconds, seed);
-                if replica {
-                    Ok(make_load(&client, actor, world, engine, seed, &pace, &user))
-                } else {
-                    make_light(&client, actor, world, seed, &pace, &user)
-                }
+                // A panic here would leave the barrier one short and every other client waiting
+                // for ever: it becomes this client's error instead.
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    if replica {
+                        Ok(make_load(&client, actor, world, engine, seed, &pace, &user))
+                    } else {
+                        make_light(&client, actor, world, seed, &pace, &user)
+                    }
+                }))
+                .unwrap_or_else(|p| {
+                    Err(format!(
+                        "client {user} failed making its ops: {}",
+                        p.downcast_ref::<&str>()
+                            .map(|s| s.to_string())
+                            .or_else(|| p.downcast_ref::<String>().cloned())
+                            .unwrap_or_else(|| "panic".into())
+                    ))
+                })
             });
             // Every client reaches the barrier, even one that failed, or the others would wait.
             start.wait().await;

@@ -64,6 +64,24 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+    // A snapshot: saving the whole document (what a relay stores every 1,000 ops), against copying
+    // it (what the room's task pays when the save runs on another thread).
+    let mut group = c.benchmark_group("snapshot");
+    for n in [1000u32, 4000] {
+        let ana = ActorId::for_name("ana");
+        let mut a = SessionDoc::new("bench", ana).expect("doc");
+        let mut ma = OpMaker::new(ana);
+        for k in 0..n {
+            a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append");
+        }
+        group.bench_with_input(BenchmarkId::new("save", n), &n, |bench, _| {
+            bench.iter(|| black_box(a.save().len()))
+        });
+        group.bench_with_input(BenchmarkId::new("copy", n), &n, |bench, _| {
+            bench.iter(|| black_box(a.copy()))
+        });
+    }
+    group.finish();
 }
 
 criterion_group! {

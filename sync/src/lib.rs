@@ -83,6 +83,17 @@ fn am_actor(actor: ActorId) -> automerge::ActorId {
     automerge::ActorId::from(actor.0)
 }
 
+/// A copy of a replica's automerge document ([`SessionDoc::copy`]), to save on another thread.
+#[derive(Debug)]
+pub struct DocCopy(AutoCommit);
+
+impl DocCopy {
+    /// The document, compacted: the bytes [`SessionDoc::save`] gives.
+    pub fn save(mut self) -> Vec<u8> {
+        self.0.save()
+    }
+}
+
 /// One replica's copy of a session.
 #[derive(Debug)]
 pub struct SessionDoc {
@@ -424,6 +435,12 @@ impl SessionDoc {
     /// The whole document, compacted.
     pub fn save(&mut self) -> Vec<u8> {
         self.doc.save()
+    }
+
+    /// A copy of the automerge document alone, to save elsewhere while this replica goes on: a
+    /// relay snapshots a room this way, off the room's task.
+    pub fn copy(&self) -> DocCopy {
+        DocCopy(self.doc.clone())
     }
 
     /// Current heads.

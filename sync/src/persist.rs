@@ -7,8 +7,17 @@ use crate::{Result, SessionDoc, SyncError};
 use hairbrush_core::session::ActorId;
 use std::future::Future;
 
-/// A snapshot is stored once this many ops arrived since the last one.
+/// A snapshot is stored once this many ops arrived since the last one, or a quarter of the ops the
+/// last one held if that is more ([`snapshot_due`]).
 pub const SNAPSHOT_EVERY_OPS: i64 = 1000;
+
+/// Whether a document of `n` ops whose last snapshot held `last` is due a new one. The interval
+/// grows with the document (a quarter of it past 4,000 ops): a save costs time in proportion to the
+/// whole document, so a fixed interval would make a long session's snapshots cost the square of
+/// its length, while loading still replays at most a fifth of the log after the snapshot.
+pub fn snapshot_due(n: i64, last: i64) -> bool {
+    n - last >= SNAPSHOT_EVERY_OPS.max(last / 4)
+}
 
 /// Errors of a store, as text (the store's own error type stays with the store).
 pub type StoreResult<T> = std::result::Result<T, String>;
@@ -166,14 +175,14 @@ pub async fn load_session(
     })
 }
 
-/// Stores a snapshot when [`SNAPSHOT_EVERY_OPS`] ops arrived since the last one.
+/// Stores a snapshot when one is due ([`snapshot_due`]).
 pub async fn maybe_snapshot(
     store: &impl LogStore,
     session: &str,
     loaded: &mut LoadedSession,
 ) -> Result<()> {
     let n = loaded.doc.ops().len() as i64;
-    if n - loaded.snapshot_ops >= SNAPSHOT_EVERY_OPS {
+    if snapshot_due(n, loaded.snapshot_ops) {
         store
             .save_snapshot(
                 session,
@@ -188,4 +197,78 @@ pub async fn maybe_snapshot(
         loaded.snapshot_ops = n;
     }
     Ok(())
+}
+
+static SNAPSHOT_SAVES: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(1);
+
+/// [`maybe_snapshot`] without stalling the caller: when a snapshot is due, the document is copied
+/// here (microseconds) and saved and stored on tokio's blocking pool (a save takes ~11 ms at 1,000
+/// ops and ~40 ms at 4,000, `cargo bench -p hairbrush-sync --bench doc -- snapshot`; on a relay's
+/// task that stalled every room of the thread). Failures are reported on stderr: a snapshot only
+/// speeds up loading, the log stays complete without it.
+pub fn snapshot_in_background<S: LogStore>(
+    store: &std::sync::Arc<S>,
+    session: &str,
+    loaded: &mut LoadedSession,
+) {
+    // Rooms that started together would all come due together: each session waits up to half an
+    // interval more, by a fixed amount of its own.
+    let stagger = session
+        .bytes()
+        .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)))
+        % (SNAPSHOT_EVERY_OPS as u64 / 2);
+    let n = loaded.doc.ops().len() as i64;
+    if !snapshot_due(n - stagger as i64, loaded.snapshot_ops) {
+        return;
+    }
+    loaded.snapshot_ops = n;
+    let (copy, upto_seq) = (loaded.doc.copy(), loaded.last_seq);
+    let (store, session) = (store.clone(), session.to_string());
+    tokio::spawn(async move {
+        // One save at a time: a burst of due rooms takes one core for a while, not all of them.
+        let Ok(_turn) = SNAPSHOT_SAVES.acquire().await else {
+            return;
+        };
+        let bytes = match tokio::task::spawn_blocking(move || copy.save()).await {
+            Ok(b) => b,
+            Err(e) => {
+                eprintln!("warning: snapshot of session {session} failed: {e}");
+                return;
+            }
+        };
+        let snapshot = StoredSnapshot {
+            upto_seq,
+            n_ops: n,
+            bytes,
+        };
+        if let Err(e) = store.save_snapshot(&session, snapshot).await {
+            eprintln!("warning: snapshot of session {session} failed: {e}");
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn snapshots_come_every_thousand_ops_then_every_quarter_of_the_document() {
+        assert!(!snapshot_due(999, 0));
+        assert!(snapshot_due(1000, 0));
+        assert!(!snapshot_due(4999, 4000));
+        assert!(snapshot_due(5000, 4000));
+        assert!(!snapshot_due(9999, 8000));
+        assert!(snapshot_due(10_000, 8000));
+        // From one snapshot to the next, loading replays at most a fifth of the log.
+        let mut last = 0;
+        for n in 1..200_000 {
+            if snapshot_due(n, last) {
+                last = n;
+            }
+            assert!(
+                (n - last) * 5 <= n.max(5 * SNAPSHOT_EVERY_OPS),
+                "{n} {last}"
+            );
+        }
+    }
 }

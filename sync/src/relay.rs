@@ -18,7 +18,7 @@
 //! The connection logic ([`Relay::connection`]) is generic over a stream and sink of [`WireIn`] /
 //! [`WireOut`], so it runs over tungstenite or over plain channels in tests.
 
-use crate::persist::{Grant, LoadedSession, LogStore, Role, load_session, maybe_snapshot};
+use crate::persist::{Grant, LoadedSession, LogStore, Role, load_session, snapshot_in_background};
 use crate::protocol::{MAX_FRAME_BYTES, MAX_MESSAGE_BYTES, Message, Presence, close};
 use crate::{SessionDoc, SyncPeer, parse_changes};
 use automerge::ChangeHash;
@@ -1142,10 +1142,7 @@ impl<S: LogStore> Room<S> {
                         .or_default()
                         .extend(list.iter().map(|a| a.hash));
                 }
-                if let Err(e) = maybe_snapshot(&*self.inner.store, &self.id, &mut self.loaded).await
-                {
-                    eprintln!("warning: snapshot of session {} failed: {e}", self.id);
-                }
+                snapshot_in_background(&self.inner.store, &self.id, &mut self.loaded);
             }
             Err(why) => {
                 let senders: BTreeSet<u64> = admitted.iter().map(|a| a.peer).collect();

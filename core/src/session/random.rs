@@ -159,11 +159,16 @@ pub fn random_action(
             params: BrushParams::default(),
         },
         2 => Action::Accept {
+            // Near one guide's first strip; a guide can have none (every strip it made was
+            // merged away or ended inside the head): then all of it.
             select: if rng.below(4) == 0 {
-                let g = &scene.guides[rng.below(scene.guides.len())];
-                Selection::Near {
-                    near: g.strips[0].points[0],
-                    radius: 0.8 * radius,
+                let g = scene.guides.get(rng.below(scene.guides.len()));
+                match g.and_then(|g| g.strips.first()) {
+                    Some(strip) => Selection::Near {
+                        near: strip.points[0],
+                        radius: 0.8 * radius,
+                    },
+                    None => Selection::ALL,
                 }
             } else {
                 Selection::ALL
