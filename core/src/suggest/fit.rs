@@ -81,10 +81,14 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
             *x += a * y;
         }
     }
-    let mixed: &[Vec3; N_SAMPLES] = bytemuck::cast_ref(&mix);
+    // `root + (mix − mean) t + (mean − root) s` per coordinate, on flat views as well (`out`
+    // starts as the root repeated, which is also the root sample's final value).
     let mut out = [root; N_SAMPLES];
-    for k in 1..N_SAMPLES {
-        out[k] = root + (mixed[k] - mean[k]) * c.t + (mean[k] - root) * c.s;
+    let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut out);
+    let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
+    for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean).skip(3) {
+        let r = *o;
+        *o = r + (m - mu) * c.t + (mu - r) * c.s;
     }
     out
 }

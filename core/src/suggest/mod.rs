@@ -362,12 +362,16 @@ impl<'a> Engine<'a> {
                 }
                 let mut axis = blend_strip(j, &coefficients);
                 let deform_total = total - default_weight + deform_default_weight;
+                // On flat f32 views the weighted sums vectorise (the same operations, in the same
+                // order, as on the Vec3s).
+                let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
                 for (kern, disp) in kernels.iter().zip(&displacements) {
                     let w = kern[j] / deform_total;
                     if w < 1e-6 {
                         continue;
                     }
-                    for (p, d) in axis.iter_mut().zip(disp) {
+                    let disp: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(disp);
+                    for (p, d) in flat.iter_mut().zip(disp) {
                         *p += *d * w;
                     }
                 }
