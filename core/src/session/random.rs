@@ -159,8 +159,8 @@ pub fn random_action(
             params: BrushParams::default(),
         },
         2 => Action::Accept {
-            // Near one guide's first strip; a guide can have none (every strip it made was
-            // merged away or ended inside the head): then all of it.
+            // Near one guide's first strip; a guide can have none (a stroke its brush cannot
+            // build, such as an attach stroke pointing away from the head): then all of it.
             select: if rng.below(4) == 0 {
                 let g = scene.guides.get(rng.below(scene.guides.len()));
                 match g.and_then(|g| g.strips.first()) {
