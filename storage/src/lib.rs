@@ -460,20 +460,14 @@ impl Store {
             None
         };
         for chunk in chunks {
-            let mut sql = String::from(
+            let sql = format!(
                 "INSERT INTO changes (session_id, seq, n_ops, bytes, stored_ms) \
                  SELECT v.column1, \
                  COALESCE((SELECT MAX(c.seq) FROM changes c WHERE c.session_id = v.column1), 0) \
-                 + v.column2, v.column3, v.column4, v.column5 FROM (VALUES ",
+                 + v.column2, v.column3, v.column4, v.column5 FROM (VALUES {}) AS v \
+                 RETURNING session_id, seq",
+                vec!["(?, ?, ?, ?, ?)"; chunk.len()].join(", ")
             );
-            for k in 0..chunk.len() {
-                sql.push_str(if k == 0 {
-                    "(?, ?, ?, ?, ?)"
-                } else {
-                    ", (?, ?, ?, ?, ?)"
-                });
-            }
-            sql.push_str(") AS v RETURNING session_id, seq");
             // Each row's place among its session's rows of this statement, from 1.
             let mut nth: std::collections::BTreeMap<&str, i64> = std::collections::BTreeMap::new();
             let places: Vec<i64> = chunk
@@ -505,15 +499,6 @@ impl Store {
                     return Err(self.missing_session(batch).await.unwrap_or_else(|| err(e)));
                 }
             };
-            // The lowest seq each session got is its last seq before this statement, plus 1.
-            let mut first: std::collections::BTreeMap<String, i64> =
-                std::collections::BTreeMap::new();
-            for row in &returned {
-                let id: String = row.try_get(0).map_err(&err)?;
-                let seq: i64 = row.try_get(1).map_err(&err)?;
-                let f = first.entry(id).or_insert(seq);
-                *f = (*f).min(seq);
-            }
             if returned.len() != chunk.len() {
                 return Err(StorageError::Db {
                     path: self.path.clone(),
@@ -523,6 +508,15 @@ impl Store {
                         chunk.len()
                     ),
                 });
+            }
+            // The lowest seq each session got is its last seq before this statement, plus 1.
+            let mut first: std::collections::BTreeMap<String, i64> =
+                std::collections::BTreeMap::new();
+            for row in &returned {
+                let id: String = row.try_get(0).map_err(&err)?;
+                let seq: i64 = row.try_get(1).map_err(&err)?;
+                let f = first.entry(id).or_insert(seq);
+                *f = (*f).min(seq);
             }
             for ((e, session, _, _), k) in chunk.iter().zip(&places) {
                 let base = first.get(*session).copied().unwrap_or(1) - 1;

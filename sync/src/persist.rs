@@ -212,10 +212,12 @@ pub fn snapshot_in_background<S: LogStore>(
     loaded: &mut LoadedSession,
 ) {
     // Rooms that started together would all come due together: each session waits up to half an
-    // interval more, by a fixed amount of its own.
-    let stagger = session
-        .bytes()
-        .fold(0u64, |h, b| h.wrapping_mul(31).wrapping_add(u64::from(b)))
+    // interval more, by a fixed amount of its own (from the stable hash of its id).
+    let stagger = ActorId::for_name(session)
+        .0
+        .iter()
+        .take(8)
+        .fold(0u64, |h, b| (h << 8) | u64::from(*b))
         % (SNAPSHOT_EVERY_OPS as u64 / 2);
     let n = loaded.doc.ops().len() as i64;
     if !snapshot_due(n - stagger as i64, loaded.snapshot_ops) {

@@ -7,7 +7,7 @@ use hairbrush_core::brush::{BrushKind, BrushParams, Stroke};
 use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::session::random::{Mix, random_action};
 use hairbrush_core::session::{Action, OpBody, Selection, StrokeRole};
-use hairbrush_tests::sessions::{Replica, at};
+use hairbrush_tests::sessions::{Replica, at, world};
 
 #[test]
 fn accepts_near_a_guide_without_strips_select_everything() {
@@ -47,13 +47,7 @@ fn accepts_near_a_guide_without_strips_select_everything() {
     let mut rng = SplitMix64::new(7);
     let mut near = 0;
     for _ in 0..64 {
-        match random_action(
-            &replica.folder,
-            replica_db(),
-            &mut rng,
-            "ana",
-            &accepts_only,
-        ) {
+        match random_action(&replica.folder, world().db, &mut rng, "ana", &accepts_only) {
             Action::Accept { select } => {
                 assert_eq!(select, Selection::ALL, "nothing to be near");
                 near += 1;
@@ -62,8 +56,4 @@ fn accepts_near_a_guide_without_strips_select_everything() {
         }
     }
     assert_eq!(near, 64);
-}
-
-fn replica_db() -> &'static hairbrush_core::db::Database {
-    hairbrush_tests::sessions::world().db
 }

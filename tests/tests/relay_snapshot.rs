@@ -61,16 +61,16 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
     store.close().await;
     let snapshot = snapshot.expect("a snapshot was stored");
     assert!(snapshot.n_ops >= SNAPSHOT_EVERY_OPS, "{}", snapshot.n_ops);
-    let checker = ActorId::for_name("checker");
-    let snap = SessionDoc::load(&snapshot.bytes, checker).expect("loads");
-    assert_eq!(snap.ops().len() as i64, snapshot.n_ops);
+    let mut via_snapshot =
+        SessionDoc::load(&snapshot.bytes, ActorId::for_name("checker")).expect("loads");
+    assert_eq!(via_snapshot.ops().len() as i64, snapshot.n_ops);
+    let in_snapshot: Vec<_> = via_snapshot.ops().iter().map(|o| o.id).collect();
     // The snapshot and the changes after it give the very document the whole log gives.
     let store = Store::open(&db).await.expect("store");
     let after = store
         .changes_after(&session, snapshot.upto_seq)
         .await
         .expect("changes after");
-    let mut via_snapshot = SessionDoc::load(&snapshot.bytes, checker).expect("loads");
     for c in &after {
         via_snapshot.apply_changes(&c.bytes).expect("applies");
     }
@@ -81,6 +81,6 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
     assert!((snapshot.n_ops as usize) < from_log.len());
     assert_eq!(via_snapshot.ops(), from_log.as_slice());
     let logged: std::collections::BTreeSet<_> = from_log.iter().map(|o| o.id).collect();
-    assert!(snap.ops().iter().all(|o| logged.contains(&o.id)));
+    assert!(in_snapshot.iter().all(|id| logged.contains(id)));
     drop(server);
 }
