@@ -567,6 +567,11 @@ impl Head {
         if self.level_set.lower_bound(p) >= clearance {
             return (p, false);
         }
+        self.resolve_collision_near(p, clearance)
+    }
+
+    /// [`Head::resolve_collision`] of a sample whose level-set lower bound is under `clearance`.
+    fn resolve_collision_near(&self, p: Vec3, clearance: f32) -> (Vec3, bool) {
         // Away from thin parts the trilinear field is accurate to a small fraction of the clearance:
         // the level set alone resolves the sample.
         if !self.level_set.is_thin(p) {
@@ -601,24 +606,38 @@ impl Head {
     /// `L − clearance` of a sample whose distance is at least `L` is clear without a lookup: along a
     /// strip that leaves the head most samples are cleared by a squared-distance test.
     pub fn resolve_axis_collision(&self, axis: &mut [Vec3], clearance: f32) -> usize {
+        // The lower bounds of a block of samples are read first, all at once: the reads are then
+        // independent and overlap (the field is larger than the processor's cache, and the walk
+        // below depends on each answer). Moving one sample out of the head changes no other
+        // sample's bound, so this is the sample-by-sample walk exactly, with some bounds unused.
+        const BLOCK: usize = 32;
         let mut inside = 0usize;
         // The last sample known clear, and the square of how far from it others are clear too.
         let mut anchor = Vec3::ZERO;
         let mut clear_radius_squared = -1.0f32;
-        for p in axis.iter_mut().skip(1) {
-            if (*p - anchor).length_squared() <= clear_radius_squared {
-                continue;
+        let n = axis.len();
+        let mut start = 1;
+        while start < n {
+            let block = &mut axis[start..(start + BLOCK).min(n)];
+            start += block.len();
+            let mut bounds = [0.0f32; BLOCK];
+            for (bound, p) in bounds.iter_mut().zip(block.iter()) {
+                *bound = self.level_set.lower_bound(*p);
             }
-            let bound = self.level_set.lower_bound(*p);
-            if bound >= clearance {
-                anchor = *p;
-                let slack = bound - clearance;
-                clear_radius_squared = slack * slack;
-                continue;
+            for (p, &bound) in block.iter_mut().zip(&bounds) {
+                if (*p - anchor).length_squared() <= clear_radius_squared {
+                    continue;
+                }
+                if bound >= clearance {
+                    anchor = *p;
+                    let slack = bound - clearance;
+                    clear_radius_squared = slack * slack;
+                    continue;
+                }
+                let (q, still_inside) = self.resolve_collision_near(*p, clearance);
+                *p = q;
+                inside += usize::from(still_inside);
             }
-            let (q, still_inside) = self.resolve_collision(*p, clearance);
-            *p = q;
-            inside += usize::from(still_inside);
         }
         inside
     }

@@ -304,6 +304,13 @@ impl LevelSet {
     /// Trilinear signed distance at `p` and its gradient. Beside or above the grid, the value at the
     /// nearest grid point plus the distance to the grid; below it, the bottom layer extruded down.
     pub fn sample(&self, p: Vec3) -> (f32, Vec3) {
+        self.sample_with::<true>(p)
+    }
+
+    /// [`LevelSet::sample`]; without `GRADIENT` only the value (the same bits) is computed and the
+    /// gradient returned is zero.
+    #[inline(always)]
+    fn sample_with<const GRADIENT: bool>(&self, p: Vec3) -> (f32, Vec3) {
         let clamped = p.clamp(self.origin, self.upper);
         let mut out = p - clamped;
         // Below the grid (under the neck cut) the head continues as its bottom cross-section, extruded
@@ -338,6 +345,17 @@ impl LevelSet {
         let y0 = x00 + (x10 - x00) * f.y;
         let y1 = x01 + (x11 - x01) * f.y;
         let value = y0 + (y1 - y0) * f.z;
+        if !GRADIENT {
+            let out_len = out.length();
+            return (
+                if out_len > 0.0 {
+                    value + out_len
+                } else {
+                    value
+                },
+                Vec3::ZERO,
+            );
+        }
         let gx = {
             let a = (c100 - c000) + ((c110 - c010) - (c100 - c000)) * f.y;
             let b = (c101 - c001) + ((c111 - c011) - (c101 - c001)) * f.y;
@@ -398,7 +416,7 @@ impl LevelSet {
 
     /// Signed distance at `p` (trilinear), negative inside.
     pub fn signed_distance(&self, p: Vec3) -> f32 {
-        self.sample(p).0
+        self.sample_with::<false>(p).0
     }
 
     /// Moves `p` along the level set's gradient until it lies at least `clearance` outside the surface

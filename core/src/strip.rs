@@ -33,6 +33,13 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// The frame of an axis running along +y with its normal along +z (`r = n × d`).
+    pub const UNIT: Frame = Frame {
+        d: Vec3::Y,
+        r: Vec3::NEG_X,
+        n: Vec3::Z,
+    };
+
     /// Largest deviation of `(d, r, n)` from an orthonormal right-handed basis.
     pub fn orthonormality_error(&self) -> f32 {
         let e = [
@@ -233,51 +240,87 @@ pub fn bishop_frames_into(points: &[Vec3], normal_hint: Vec3, frames: &mut [Fram
     if n == 0 || frames.len() != n {
         return;
     }
-    let tangent = |i: usize| {
-        let t = (points[(i + 1).min(n - 1)] - points[i.saturating_sub(1)]).normalize_or_zero();
-        if t == Vec3::ZERO { Vec3::Y } else { t }
-    };
-    let d0 = tangent(0);
+    frames[0] = root_frame(points, normal_hint);
+    for i in 1..n {
+        frames[i] = transport(frames[i - 1], points, i);
+    }
+}
+
+/// [`bishop_frames`] of `L` axes at once, in lock step: each sample's frame depends on the one
+/// before it, so one strip's transport is a chain of dependent operations; interleaving independent
+/// strips lets the processor overlap their chains. Every lane computes exactly what
+/// [`bishop_frames_into`] computes for it, bit for bit.
+pub fn bishop_frames_lanes<const L: usize>(
+    axes: [&Axis; L],
+    normal_hints: [Vec3; L],
+) -> [[Frame; N_SAMPLES]; L] {
+    let mut out = [[Frame::UNIT; N_SAMPLES]; L];
+    for ((frames, axis), hint) in out.iter_mut().zip(axes).zip(normal_hints) {
+        frames[0] = root_frame(axis, hint);
+    }
+    for i in 1..N_SAMPLES {
+        for (frames, axis) in out.iter_mut().zip(axes) {
+            frames[i] = transport(frames[i - 1], axis, i);
+        }
+    }
+    out
+}
+
+/// Unit tangent at sample `i` (central differences inside, one-sided at the ends; +y where two
+/// samples coincide).
+#[inline(always)]
+fn tangent_at(points: &[Vec3], i: usize) -> Vec3 {
+    let n = points.len();
+    let t = (points[(i + 1).min(n - 1)] - points[i.saturating_sub(1)]).normalize_or_zero();
+    if t == Vec3::ZERO { Vec3::Y } else { t }
+}
+
+/// The root frame: the tangent, and `normal_hint` made perpendicular to it.
+#[inline(always)]
+fn root_frame(points: &[Vec3], normal_hint: Vec3) -> Frame {
+    let d0 = tangent_at(points, 0);
     let mut n0 = normal_hint - d0 * normal_hint.dot(d0);
     n0 = if n0.length_squared() > 1e-12 {
         n0.normalize()
     } else {
         any_perpendicular(d0)
     };
-    frames[0] = orthonormal_frame(d0, n0);
-    for i in 1..n {
-        let prev = frames[i - 1];
-        let v1 = points[i] - points[i - 1];
-        let c1 = v1.dot(v1);
-        let (n_l, t_l) = if c1 > 1e-20 {
-            (
-                prev.n - v1 * (2.0 / c1) * v1.dot(prev.n),
-                prev.d - v1 * (2.0 / c1) * v1.dot(prev.d),
-            )
-        } else {
-            (prev.n, prev.d)
-        };
-        let ti = tangent(i);
-        let v2 = ti - t_l;
-        let c2 = v2.dot(v2);
-        let ni = if c2 > 1e-20 {
-            n_l - v2 * (2.0 / c2) * v2.dot(n_l)
-        } else {
-            n_l
-        };
-        // Both reflections are orthogonal maps, so `ni` is already a unit vector perpendicular to
-        // `ti` up to rounding; re-orthonormalise only if rounding has drifted (it never does over a
-        // strip's samples in practice, and the test is cheaper than the square root it saves).
-        let drift = ni.dot(ti).abs().max((ni.length_squared() - 1.0).abs());
-        frames[i] = if drift > 1e-5 {
-            orthonormal_frame(ti, ni)
-        } else {
-            Frame {
-                d: ti,
-                r: ni.cross(ti),
-                n: ni,
-            }
-        };
+    orthonormal_frame(d0, n0)
+}
+
+/// The frame at sample `i ≥ 1` from the one before it (double reflection).
+#[inline(always)]
+fn transport(prev: Frame, points: &[Vec3], i: usize) -> Frame {
+    let v1 = points[i] - points[i - 1];
+    let c1 = v1.dot(v1);
+    let (n_l, t_l) = if c1 > 1e-20 {
+        (
+            prev.n - v1 * (2.0 / c1) * v1.dot(prev.n),
+            prev.d - v1 * (2.0 / c1) * v1.dot(prev.d),
+        )
+    } else {
+        (prev.n, prev.d)
+    };
+    let ti = tangent_at(points, i);
+    let v2 = ti - t_l;
+    let c2 = v2.dot(v2);
+    let ni = if c2 > 1e-20 {
+        n_l - v2 * (2.0 / c2) * v2.dot(n_l)
+    } else {
+        n_l
+    };
+    // Both reflections are orthogonal maps, so `ni` is already a unit vector perpendicular to
+    // `ti` up to rounding; re-orthonormalise only if rounding has drifted (it never does over a
+    // strip's samples in practice, and the test is cheaper than the square root it saves).
+    let drift = ni.dot(ti).abs().max((ni.length_squared() - 1.0).abs());
+    if drift > 1e-5 {
+        orthonormal_frame(ti, ni)
+    } else {
+        Frame {
+            d: ti,
+            r: ni.cross(ti),
+            n: ni,
+        }
     }
 }
 
@@ -357,6 +400,38 @@ pub fn validate_style(style: &StripStyle) -> Result<()> {
 mod tests {
     use super::*;
     use crate::rng::SplitMix64;
+
+    #[test]
+    fn lanes_give_the_frames_of_each_axis_bit_for_bit() {
+        let mut axes: Vec<Axis> = (0..9)
+            .map(|seed| resample_axis(&wiggly(60, seed)).expect("valid"))
+            .collect();
+        // Degenerate cases: coincident samples, a straight axis along the hint, a hairpin.
+        let mut stuck = axes[0];
+        stuck[5] = stuck[4];
+        stuck[6] = stuck[4];
+        axes.push(stuck);
+        axes.push(std::array::from_fn(|i| Vec3::Z * i as f32 * 0.1));
+        axes.push(std::array::from_fn(|i| {
+            Vec3::new(0.0, -(15.0 - (i as f32 - 15.0).abs()) * 0.1, 0.0)
+        }));
+        let hints = [Vec3::Z, Vec3::X, Vec3::new(0.3, 0.4, -0.5), Vec3::Y];
+        for chunk in axes.chunks_exact(4) {
+            let lanes = bishop_frames_lanes::<4>(std::array::from_fn(|l| &chunk[l]), hints);
+            for ((axis, hint), frames) in chunk.iter().zip(hints).zip(&lanes) {
+                let mut scalar = [Frame::UNIT; N_SAMPLES];
+                bishop_frames_into(axis, hint, &mut scalar);
+                for (a, b) in frames.iter().zip(&scalar) {
+                    for (u, v) in [(a.d, b.d), (a.r, b.r), (a.n, b.n)] {
+                        assert_eq!(
+                            u.to_array().map(f32::to_bits),
+                            v.to_array().map(f32::to_bits)
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     /// A smooth curve sampled at `n` points with very uneven speed.
     fn wiggly(n: usize, seed: u64) -> Vec<Vec3> {

@@ -5,7 +5,7 @@
 
 use crate::head::HeadFrame;
 use crate::strip::Axis;
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 /// A dense occupancy grid.
 #[derive(Debug, Clone)]
@@ -118,7 +118,9 @@ impl Occupancy {
     }
 
     fn cell_of(&self, p: Vec3) -> Option<[usize; 3]> {
-        let local = (p - self.origin) / self.cell;
+        // One SIMD division instead of three scalar ones; each lane is the same correctly rounded
+        // quotient, so cells are exactly those of `(p - origin) / cell`.
+        let local = Vec3::from(Vec3A::from(p - self.origin) / self.cell);
         if !local.is_finite() || local.min_element() < 0.0 {
             return None;
         }

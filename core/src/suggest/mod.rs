@@ -20,11 +20,32 @@ use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, mesh_strips};
-use crate::strip::{Axis, N_SAMPLES, Strip, axis_length};
+use crate::strip::{Axis, N_SAMPLES, Strip, axis_length, bishop_frames_lanes};
 pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_styles};
 pub use fit::{Coefficients, FitConfig};
 use glam::Vec3;
 pub use index::DbIndex;
+
+/// Strips framed together (see [`crate::strip::bishop_frames_lanes`]).
+const FRAME_LANES: usize = 4;
+
+/// Frames a batch of axes of `style` together and appends their strips: the same strips as
+/// [`Strip::from_axis`] of each, in order.
+fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], style: &Style) {
+    let infos = batch.map(|(_, j)| &style.strips[j]);
+    let frames = bishop_frames_lanes(
+        std::array::from_fn(|l| &batch[l].0),
+        infos.map(|info| info.root_normal),
+    );
+    for (((axis, _), frames), info) in batch.iter().zip(frames).zip(infos) {
+        strips.push(Strip {
+            points: *axis,
+            frames,
+            widths: info.style.widths(),
+            curvature: info.style.curvature,
+        });
+    }
+}
 
 /// Settings of the pipeline. All fixed numbers, so results are reproducible.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -394,6 +415,7 @@ impl<'a> Engine<'a> {
         let mut removed_by_merge = 0usize;
         let mut guide_fit = 0.0;
         let mut resolved_keys = vec![None; key_fits.len()];
+        let mut pending: Vec<(Axis, usize)> = Vec::with_capacity(FRAME_LANES);
         for (j, key) in key_of.iter().enumerate() {
             let mut axis = deform_strip(j);
             let keep = occupancy
@@ -411,8 +433,17 @@ impl<'a> Engine<'a> {
                     continue;
                 }
             }
-            strips.push(Strip::from_axis(axis, info.style, info.root_normal));
+            // Frames four strips at a time (see `bishop_frames_lanes`).
+            pending.push((axis, j));
+            if let Ok(batch) = <&[(Axis, usize); FRAME_LANES]>::try_from(pending.as_slice()) {
+                push_framed(&mut strips, batch, style);
+                pending.clear();
+            }
             source.push(j as u32);
+        }
+        for (axis, j) in pending.drain(..) {
+            let info = &style.strips[j];
+            strips.push(Strip::from_axis(axis, info.style, info.root_normal));
         }
         for (key, axis) in key_fits.iter().zip(&resolved_keys) {
             if let Some(axis) = axis {
