@@ -1,7 +1,8 @@
 //! Training and held-out queries, as the paper makes them: a random number (1–10) of strips drawn
 //! from a style's five representative clusters — all from one cluster (a dense local drawing), from
 //! several (spread out), or from anywhere in the outer layer — of a model at a curliness level, each
-//! strip perturbed like a drawn stroke ([`crate::features::drawn`]). Deterministic from a seed.
+//! strip perturbed like a drawn stroke ([`crate::features::drawn`]). Half of the training queries
+//! come from a new variation mixed from two training models. Deterministic from a seed.
 //!
 //! The split is by variation: the last two variations of every style (the last one of facial styles,
 //! which have five) are held out, so evaluation sees shapes training never saw.
@@ -20,6 +21,10 @@ pub enum Split {
     /// The held-out variations.
     HeldOut,
 }
+
+/// How far beyond a pair of training models a mixed variation may lie (as a fraction of their
+/// difference).
+pub const MIX_BEYOND: f32 = 0.15;
 
 /// Number of held-out variations of a style.
 pub fn n_held_out(style: &Style) -> usize {
@@ -85,14 +90,30 @@ pub fn draw_query(
         }
     };
     let local = rng.below(clusters.len().max(1));
+    // Training only, half of the queries: a new variation mixed from two of the style's training
+    // models. They share one topology, so a blend of them (a little beyond the pair, too) is another
+    // plausible variation of the style: training then covers the space between the variations it
+    // sees instead of those few shapes alone, which is where held-out variations lie.
+    let mix = (split == Split::Train && models.len() >= 2 && rng.below(2) == 0).then(|| {
+        let other = models[(models.iter().position(|&m| m == model).unwrap_or(0)
+            + 1
+            + rng.below(models.len() - 1))
+            % models.len()];
+        (other, rng.range(-MIX_BEYOND, 1.0 + MIX_BEYOND))
+    });
     let frame = head.frame();
     let (shift, rotation) = drawing_transform(&frame, perturbation, rng);
     let axes = (0..n_strips)
         .map(|k| {
             let i = pick(rng, k, local);
-            let axis = style
-                .axis(head, model, curl, i)
-                .unwrap_or(style.models[model][i]);
+            let at = |m: usize| style.axis(head, m, curl, i).unwrap_or(style.models[m][i]);
+            let mut axis = at(model);
+            if let Some((other, w)) = mix {
+                let b = at(other);
+                for (p, q) in axis.iter_mut().zip(&b) {
+                    *p = p.lerp(*q, w);
+                }
+            }
             drawn(&axis, &frame, perturbation, shift, rotation, rng)
         })
         .collect();

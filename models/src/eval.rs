@@ -91,7 +91,23 @@ pub struct Report {
     pub by_kind: BTreeMap<String, Accuracy>,
     /// The network's name (with its weights hash).
     pub classifier: String,
+    /// The network's most frequent mistakes, most frequent first (ties by style ids).
+    pub confusions: Vec<Confusion>,
 }
+
+/// One kind of mistake: queries of `style` whose first choice was `predicted`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Confusion {
+    /// The style the queries came from.
+    pub style: String,
+    /// The network's first choice.
+    pub predicted: String,
+    /// How many queries.
+    pub n: usize,
+}
+
+/// How many confusions a report lists.
+pub const N_CONFUSIONS: usize = 20;
 
 fn rank_of(ranking: &[hairbrush_core::suggest::StyleScore], style: usize) -> Option<usize> {
     ranking.iter().position(|s| s.style == style)
@@ -110,9 +126,13 @@ pub fn evaluate(
     let mut by_strips: BTreeMap<usize, Tally> = BTreeMap::new();
     let mut base_by_strips: BTreeMap<usize, Tally> = BTreeMap::new();
     let mut by_kind: BTreeMap<String, Tally> = BTreeMap::new();
+    let mut mistakes: BTreeMap<(usize, usize), usize> = BTreeMap::new();
     for q in queries {
         let ranking = rank_styles(net.scores(&q.axes, &index), &index);
         let rank = rank_of(&ranking, q.style);
+        if let Some(first) = ranking.first().filter(|s| s.style != q.style) {
+            *mistakes.entry((q.style, first.style)).or_default() += 1;
+        }
         all.add(rank);
         by_strips.entry(q.axes.len()).or_default().add(rank);
         by_kind
@@ -145,6 +165,17 @@ pub fn evaluate(
             .copied()
             .unwrap_or(0.0)
     };
+    let mut confusions: Vec<((usize, usize), usize)> = mistakes.into_iter().collect();
+    confusions.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let confusions = confusions
+        .into_iter()
+        .take(N_CONFUSIONS)
+        .map(|((style, predicted), n)| Confusion {
+            style: db.styles[style].id.clone(),
+            predicted: db.styles[predicted].id.clone(),
+            n,
+        })
+        .collect();
     let a = all.accuracy();
     let b = base_all.accuracy();
     Ok(Report {
@@ -165,5 +196,6 @@ pub fn evaluate(
             .map(|(k, t)| (k.clone(), t.accuracy()))
             .collect(),
         classifier: net.name(),
+        confusions,
     })
 }
