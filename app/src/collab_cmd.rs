@@ -17,6 +17,7 @@ use hairbrush_sync::relay::{Relay, RelayConfig};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -392,6 +393,44 @@ fn latency_by_second(timed: &[(Instant, f64)], t0: Instant) -> Vec<f64> {
         .collect()
 }
 
+/// A hiccup meter (after jHiccup): a thread of its own that sleeps 1 ms at a time and records, for
+/// each second since it started, the longest it overslept. A pause that stops every process (the
+/// virtual machine descheduled, the cores saturated) shows up here as well as in the latencies, so a
+/// slow second can be told from the relay's own doing.
+struct HiccupMeter {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Vec<f64>>,
+}
+
+impl HiccupMeter {
+    fn start() -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let mut worst: Vec<f64> = Vec::new();
+            while !flag.load(Ordering::Relaxed) {
+                let before = Instant::now();
+                std::thread::sleep(Duration::from_millis(1));
+                let over = before.elapsed().as_secs_f64() * 1e3 - 1.0;
+                let k = before.saturating_duration_since(t0).as_secs() as usize;
+                if worst.len() <= k {
+                    worst.resize(k + 1, 0.0);
+                }
+                worst[k] = worst[k].max((over * 10.0).round() / 10.0);
+            }
+            worst
+        });
+        Self { stop, thread }
+    }
+
+    /// Stops the meter: the longest oversleep of each second.
+    fn finish(self) -> Vec<f64> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().unwrap_or_default()
+    }
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
@@ -569,6 +608,7 @@ async fn run_loadtest(
         args.seconds
     );
     let me_at_start = proc_usage(std::process::id());
+    let hiccups = HiccupMeter::start();
     let t0 = Instant::now();
     let mut sent = 0usize;
     let mut errors = Vec::new();
@@ -614,6 +654,7 @@ async fn run_loadtest(
         .values()
         .filter(|v| v[..replicas].iter().any(|n| *n != v[0]))
         .count();
+    let hiccup_by_second = hiccups.finish();
     let timed = lat.lock().map(|l| l.samples.clone()).unwrap_or_default();
     let by_second = latency_by_second(&timed, t0);
     let mut samples: Vec<f64> = timed.iter().map(|s| s.1).collect();
@@ -631,6 +672,8 @@ async fn run_loadtest(
         "max_ms": samples.last().copied().unwrap_or(0.0),
         "deliveries": samples.len(),
         "p99_ms_by_second": by_second,
+        "max_hiccup_ms": hiccup_by_second.iter().copied().fold(0.0, f64::max),
+        "hiccup_ms_by_second": hiccup_by_second,
         "expected_deliveries": expected_deliveries,
         "reconnects": reconnects,
         "sessions": args.sessions,
