@@ -603,8 +603,9 @@ impl Head {
 
     /// [`Head::resolve_collision`] for every sample of a strip axis but the root; returns how many
     /// samples are still inside. The distance field is 1-Lipschitz, so a sample within
-    /// `L − clearance` of a sample whose distance is at least `L` is clear without a lookup: along a
-    /// strip that leaves the head most samples are cleared by a squared-distance test.
+    /// `L − clearance` of a sample whose distance is at least `L` is clear whatever its own (looser)
+    /// bound says: along a strip that leaves the head most samples are cleared by a squared-distance
+    /// test, without the exact path.
     pub fn resolve_axis_collision(&self, axis: &mut [Vec3], clearance: f32) -> usize {
         // The lower bounds of a block of samples are read first, all at once: the reads are then
         // independent and overlap (the field is larger than the processor's cache, and the walk
