@@ -222,14 +222,7 @@ pub fn any_perpendicular(v: Vec3) -> Vec3 {
 /// Bishop frames along `points` by parallel transport (double reflection). The root frame's normal is
 /// `normal_hint` made perpendicular to the root tangent (any perpendicular if the hint is parallel).
 pub fn bishop_frames(points: &[Vec3], normal_hint: Vec3) -> Vec<Frame> {
-    let mut frames = vec![
-        Frame {
-            d: Vec3::Y,
-            r: Vec3::X,
-            n: Vec3::Z
-        };
-        points.len()
-    ];
+    let mut frames = vec![Frame::UNIT; points.len()];
     bishop_frames_into(points, normal_hint, &mut frames);
     frames
 }
@@ -339,12 +332,13 @@ fn orthonormal_frame(d: Vec3, n_approx: Vec3) -> Frame {
 impl Strip {
     /// A strip from an axis and its style, with Bishop frames whose root normal follows `normal_hint`.
     pub fn from_axis(points: Axis, style: StripStyle, normal_hint: Vec3) -> Self {
-        let mut frames = [Frame {
-            d: Vec3::Y,
-            r: Vec3::X,
-            n: Vec3::Z,
-        }; N_SAMPLES];
+        let mut frames = [Frame::UNIT; N_SAMPLES];
         bishop_frames_into(&points, normal_hint, &mut frames);
+        Self::with_frames(points, frames, style)
+    }
+
+    /// A strip from an axis, its frames and its style.
+    pub fn with_frames(points: Axis, frames: [Frame; N_SAMPLES], style: StripStyle) -> Self {
         Self {
             points,
             frames,

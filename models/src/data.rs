@@ -62,7 +62,8 @@ pub fn draw_query(
 ) -> Query {
     let style = &db.styles[style_index];
     let models = models_of(style, split);
-    let model = models[rng.below(models.len())];
+    let model_slot = rng.below(models.len());
+    let model = models[model_slot];
     let curl = Curl::from_index(rng.below(style.curliness_levels.max(1) as usize))
         .unwrap_or(Curl::Straight);
     let outer: Vec<usize> = (0..style.n_strips())
@@ -95,10 +96,7 @@ pub fn draw_query(
     // plausible variation of the style: training then covers the space between the variations it
     // sees instead of those few shapes alone, which is where held-out variations lie.
     let mix = (split == Split::Train && models.len() >= 2 && rng.below(2) == 0).then(|| {
-        let other = models[(models.iter().position(|&m| m == model).unwrap_or(0)
-            + 1
-            + rng.below(models.len() - 1))
-            % models.len()];
+        let other = models[(model_slot + 1 + rng.below(models.len() - 1)) % models.len()];
         (other, rng.range(-MIX_BEYOND, 1.0 + MIX_BEYOND))
     });
     let frame = head.frame();

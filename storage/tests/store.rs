@@ -11,6 +11,18 @@ fn temp_db(name: &str) -> PathBuf {
     dir.join("hb.sqlite")
 }
 
+/// A fresh store with sessions "a" and "b", and `first` as a's first change.
+async fn two_sessions(name: &str, first: &[u8]) -> (Store, String, String) {
+    let store = Store::open(&temp_db(name)).await.expect("opens");
+    let a = store.create_session("a").await.expect("session").id;
+    let b = store.create_session("b").await.expect("session").id;
+    store
+        .append_changes(&a, &[(first, 1)])
+        .await
+        .expect("append");
+    (store, a, b)
+}
+
 #[tokio::test]
 async fn changes_snapshots_and_tokens_round_trip() {
     let path = temp_db("roundtrip");
@@ -143,14 +155,7 @@ async fn a_damaged_database_file_is_a_clear_error() {
 
 #[tokio::test]
 async fn a_batch_across_sessions_is_one_transaction_with_per_session_seqs() {
-    let path = temp_db("batch");
-    let store = Store::open(&path).await.expect("opens");
-    let a = store.create_session("a").await.expect("session").id;
-    let b = store.create_session("b").await.expect("session").id;
-    store
-        .append_changes(&a, &[(b"a1", 1)])
-        .await
-        .expect("append");
+    let (store, a, b) = two_sessions("batch", b"a1").await;
     let first: &[(&[u8], i64)] = &[(b"a2", 1), (b"a3", 2)];
     let second: &[(&[u8], i64)] = &[(b"b1", 1)];
     let third: &[(&[u8], i64)] = &[(b"a4", 1)];
@@ -193,14 +198,7 @@ async fn a_batch_across_sessions_is_one_transaction_with_per_session_seqs() {
 
 #[tokio::test]
 async fn a_batch_larger_than_one_statement_numbers_every_session_on_from_its_last_seq() {
-    let path = temp_db("big-batch");
-    let store = Store::open(&path).await.expect("opens");
-    let a = store.create_session("a").await.expect("session").id;
-    let b = store.create_session("b").await.expect("session").id;
-    store
-        .append_changes(&a, &[(b"a0", 1)])
-        .await
-        .expect("append");
+    let (store, a, b) = two_sessions("big-batch", b"a0").await;
     // 1,300 rows in three statements, the two sessions interleaved entry by entry.
     let bodies: Vec<Vec<u8>> = (0..1300).map(|k: u32| k.to_le_bytes().to_vec()).collect();
     let pairs: Vec<Vec<(&[u8], i64)>> = bodies

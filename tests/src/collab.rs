@@ -5,6 +5,7 @@
 use crate::sessions::{context, mesh_hash, world};
 use anyhow::{Context as _, Result, bail};
 use hairbrush_app::store_log::SqliteLog;
+use hairbrush_core::glam::Vec3;
 use hairbrush_core::session::{ActorId, Folder, Op, OpBody, OpMaker, ReplayMode};
 use hairbrush_storage::{Role, Store};
 use hairbrush_sync::SessionDoc;
@@ -131,6 +132,43 @@ pub async fn create_session(db: &Path, users: &[(&str, Role)]) -> Result<(String
     }
     store.close().await;
     Ok((info.id, tokens))
+}
+
+/// A fresh database holding one session for `users`, and a relay serving it.
+pub struct Room {
+    /// The database file.
+    pub db: PathBuf,
+    /// The session id.
+    pub session: String,
+    /// The users' tokens, in order.
+    pub tokens: Vec<String>,
+    /// The relay.
+    pub server: Server,
+}
+
+impl Room {
+    /// A room in a fresh directory named after `name`, served with `cfg`.
+    pub async fn open(name: &str, users: &[(&str, Role)], cfg: RelayConfig) -> Result<Self> {
+        let db = temp_dir(name)?.join("r.sqlite");
+        let (session, tokens) = create_session(&db, users).await?;
+        let server = Server::start(&db, None, cfg)?;
+        Ok(Self {
+            db,
+            session,
+            tokens,
+            server,
+        })
+    }
+
+    /// The session's URL.
+    pub fn url(&self) -> String {
+        self.server.url(&self.session)
+    }
+}
+
+/// A short free guide stroke over the crown, `x` along +x (tests tell strokes apart by it).
+pub fn guide_at(x: f32) -> OpBody {
+    OpBody::free_guide(vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x + 0.05, 8.0, 0.8)])
 }
 
 /// A client with test-friendly timings.

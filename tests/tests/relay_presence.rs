@@ -8,7 +8,7 @@ use hairbrush_storage::Role;
 use hairbrush_sync::client::{Client, ClientConfig, ClientEvent, Observer};
 use hairbrush_sync::protocol::{Message, Presence, close};
 use hairbrush_sync::relay::RelayConfig;
-use hairbrush_tests::collab::{Server, client, create_session, stored_ops, temp_dir};
+use hairbrush_tests::collab::{Room, Server, client, create_session, stored_ops, temp_dir};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message as Ws;
@@ -104,18 +104,16 @@ async fn presence_is_relayed_never_stored_and_leaving_is_announced() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nan_presence_and_silent_connections_are_closed_with_reasons() {
-    let dir = temp_dir("idle").expect("dir");
-    let db = dir.join("r.sqlite");
-    let (session, tokens) = create_session(&db, &[("ana", Role::Editor)])
-        .await
-        .expect("session");
     let cfg = RelayConfig {
         idle_timeout: Duration::from_millis(400),
         ..RelayConfig::default()
     };
-    let server = Server::start(&db, None, cfg).expect("server");
+    let room = Room::open("idle", &[("ana", Role::Editor)], cfg)
+        .await
+        .expect("room");
+    let (server, session, tokens) = (&room.server, &room.session, &room.tokens);
     let connect = || async {
-        let mut request = server.url(&session).into_client_request().expect("request");
+        let mut request = server.url(session).into_client_request().expect("request");
         request.headers_mut().insert(
             "authorization",
             format!("Bearer {}", tokens[0]).parse().expect("header"),

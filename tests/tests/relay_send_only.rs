@@ -2,28 +2,24 @@
 //! document at once), sends them later in order, and the relay stores them; a full replica may
 //! not prepare (its sync would leak them early).
 
-use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, OpBody, OpMaker};
+use hairbrush_core::session::{ActorId, OpMaker};
 use hairbrush_storage::Role;
 use hairbrush_sync::client::{Client, ClientConfig};
 use hairbrush_sync::relay::RelayConfig;
-use hairbrush_tests::collab::{Server, client, create_session, stored_ops, temp_dir};
+use hairbrush_tests::collab::{Room, client, guide_at, stored_ops};
 use std::time::Duration;
-
-fn stroke(k: u32) -> OpBody {
-    let x = 0.05 * k as f32;
-    OpBody::free_guide(vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x + 0.05, 8.0, 0.8)])
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn prepared_changes_of_a_send_only_client_are_stored_in_order() {
-    let dir = temp_dir("send-only").expect("dir");
-    let db = dir.join("r.sqlite");
-    let (session, tokens) = create_session(&db, &[("ana", Role::Editor), ("bo", Role::Editor)])
-        .await
-        .expect("session");
-    let server = Server::start(&db, None, RelayConfig::default()).expect("server");
-    let url = server.url(&session);
+    let room = Room::open(
+        "send-only",
+        &[("ana", Role::Editor), ("bo", Role::Editor)],
+        RelayConfig::default(),
+    )
+    .await
+    .expect("room");
+    let (db, session, tokens) = (&room.db, &room.session, &room.tokens);
+    let url = room.url();
 
     // A full replica may not prepare.
     let ana_actor = ActorId::for_name("ana-device");
@@ -31,7 +27,7 @@ async fn prepared_changes_of_a_send_only_client_are_stored_in_order() {
     ana.wait_caught_up(Duration::from_secs(10))
         .await
         .expect("ana joins");
-    let op = OpMaker::resume(ana_actor, ana.state().doc.ops()).op("ana", 1, stroke(0));
+    let op = OpMaker::resume(ana_actor, ana.state().doc.ops()).op("ana", 1, guide_at(0.0));
     let refused = ana
         .prepare(&[op])
         .expect_err("a full replica prepares nothing");
@@ -48,15 +44,15 @@ async fn prepared_changes_of_a_send_only_client_are_stored_in_order() {
     let mut maker = OpMaker::resume(bo_actor, bo.state().doc.ops());
     let mut prepared = Vec::new();
     let mut ids = Vec::new();
-    for k in 1..=3 {
-        let op = maker.op("bo", u64::from(k), stroke(k));
+    for k in 1..=3u32 {
+        let op = maker.op("bo", u64::from(k), guide_at(0.05 * k as f32));
         ids.push(op.id);
         prepared.push(bo.prepare(&[op]).expect("prepare"));
     }
     // Nothing has left yet.
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert!(
-        stored_ops(&db, &session)
+        stored_ops(db, session)
             .await
             .expect("stored")
             .iter()
@@ -69,7 +65,7 @@ async fn prepared_changes_of_a_send_only_client_are_stored_in_order() {
     bo.wait_caught_up(Duration::from_secs(10))
         .await
         .expect("bo's changes are acknowledged");
-    let stored: Vec<_> = stored_ops(&db, &session)
+    let stored: Vec<_> = stored_ops(db, session)
         .await
         .expect("stored")
         .iter()

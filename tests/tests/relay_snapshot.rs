@@ -2,31 +2,27 @@
 //! the snapshot plus the changes stored after the one it names load to the document the whole log
 //! gives.
 
-use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, OpBody, OpMaker};
+use hairbrush_core::session::{ActorId, OpMaker};
 use hairbrush_storage::{Role, Store};
 use hairbrush_sync::SessionDoc;
 use hairbrush_sync::client::{Client, ClientConfig};
 use hairbrush_sync::persist::SNAPSHOT_EVERY_OPS;
 use hairbrush_sync::relay::RelayConfig;
-use hairbrush_tests::collab::{Server, create_session, stored_ops, temp_dir};
+use hairbrush_tests::collab::{Room, guide_at, stored_ops};
 use std::time::Duration;
-
-fn stroke(k: u32) -> OpBody {
-    let x = 0.001 * k as f32;
-    OpBody::free_guide(vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x + 0.05, 8.0, 0.8)])
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
-    let dir = temp_dir("relay-snapshot").expect("dir");
-    let db = dir.join("r.sqlite");
-    let (session, tokens) = create_session(&db, &[("bo", Role::Editor)])
-        .await
-        .expect("session");
-    let server = Server::start(&db, None, RelayConfig::default()).expect("server");
+    let room = Room::open(
+        "relay-snapshot",
+        &[("bo", Role::Editor)],
+        RelayConfig::default(),
+    )
+    .await
+    .expect("room");
+    let (db, session) = (&room.db, &room.session);
     let actor = ActorId::for_name("bo-device");
-    let mut cfg = ClientConfig::new(server.url(&session), &tokens[0], actor);
+    let mut cfg = ClientConfig::new(room.url(), &room.tokens[0], actor);
     cfg.apply_remote = false;
     let bo = Client::connect(cfg, None).expect("bo");
     bo.wait_caught_up(Duration::from_secs(10))
@@ -39,7 +35,7 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
         let ops: Vec<_> = (0..50)
             .map(|k| {
                 let n = c * 50 + k;
-                maker.op("bo", u64::from(n), stroke(n))
+                maker.op("bo", u64::from(n), guide_at(0.001 * n as f32))
             })
             .collect();
         let prepared = bo.prepare(&ops).expect("prepare");
@@ -49,10 +45,10 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
         .await
         .expect("every change acknowledged");
     // The save runs in the background: wait for it.
-    let store = Store::open(&db).await.expect("store");
+    let store = Store::open(db).await.expect("store");
     let mut snapshot = None;
     for _ in 0..100 {
-        snapshot = store.latest_snapshot(&session).await.expect("read");
+        snapshot = store.latest_snapshot(session).await.expect("read");
         if snapshot.is_some() {
             break;
         }
@@ -66,21 +62,21 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
     assert_eq!(via_snapshot.ops().len() as i64, snapshot.n_ops);
     let in_snapshot: Vec<_> = via_snapshot.ops().iter().map(|o| o.id).collect();
     // The snapshot and the changes after it give the very document the whole log gives.
-    let store = Store::open(&db).await.expect("store");
+    let store = Store::open(db).await.expect("store");
     let after = store
-        .changes_after(&session, snapshot.upto_seq)
+        .changes_after(session, snapshot.upto_seq)
         .await
         .expect("changes after");
     for c in &after {
         via_snapshot.apply_changes(&c.bytes).expect("applies");
     }
-    store.drop_snapshots(&session).await.expect("drop");
+    store.drop_snapshots(session).await.expect("drop");
     store.close().await;
-    let from_log = stored_ops(&db, &session).await.expect("every change");
+    let from_log = stored_ops(db, session).await.expect("every change");
     assert!(from_log.len() as u32 > total, "{}", from_log.len());
     assert!((snapshot.n_ops as usize) < from_log.len());
     assert_eq!(via_snapshot.ops(), from_log.as_slice());
     let logged: std::collections::BTreeSet<_> = from_log.iter().map(|o| o.id).collect();
     assert!(in_snapshot.iter().all(|id| logged.contains(id)));
-    drop(server);
+    drop(room);
 }

@@ -38,12 +38,7 @@ fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], st
         infos.map(|info| info.root_normal),
     );
     for (((axis, _), frames), info) in batch.iter().zip(frames).zip(infos) {
-        strips.push(Strip {
-            points: *axis,
-            frames,
-            widths: info.style.widths(),
-            curvature: info.style.curvature,
-        });
+        strips.push(Strip::with_frames(*axis, frames, info.style));
     }
 }
 
