@@ -54,6 +54,24 @@ fn bench(c: &mut Criterion) {
                 t.elapsed().mul_f64(iters as f64 / k as f64)
             })
         });
+        // The same changes applied eight at a time, in one call (what a relay's batch or a replica
+        // that received several changes at once pays), per change.
+        group.bench_with_input(BenchmarkId::new("apply_batch8", n), &n, |bench, _| {
+            bench.iter_custom(|iters| {
+                let mut replica = SessionDoc::load(&base, bo).expect("load");
+                let k = (iters as usize).clamp(8, next.len()) / 8 * 8;
+                let t = std::time::Instant::now();
+                for batch in next[..k].chunks(8) {
+                    let mut parsed = Vec::with_capacity(8);
+                    for ch in batch {
+                        parsed.extend(parse_changes(ch).expect("parse"));
+                    }
+                    replica.apply_parsed(parsed).expect("apply");
+                }
+                black_box(replica.ops().len());
+                t.elapsed().mul_f64(iters as f64 / k as f64)
+            })
+        });
         let mut mb = OpMaker::resume(bo, b.ops());
         let mut j = 0u32;
         group.bench_with_input(BenchmarkId::new("append", n), &n, |bench, _| {

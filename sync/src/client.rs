@@ -12,7 +12,7 @@
 use crate::protocol::{Message, Presence, close};
 use crate::{SessionDoc, SyncPeer, parse_changes};
 use bytes::Bytes;
-use futures_util::{SinkExt, StreamExt};
+use futures_util::{FutureExt, SinkExt, StreamExt};
 use hairbrush_core::session::{ActorId, Op, OpId};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -513,6 +513,9 @@ async fn connect_once(
     result
 }
 
+/// How many `Changes` messages that were already received a replica applies in one call at most.
+const MAX_GATHERED_MESSAGES: usize = 64;
+
 async fn session_loop<S>(
     shared: &Arc<Shared>,
     cfg: &ClientConfig,
@@ -529,12 +532,17 @@ where
     };
     let mut peer = SyncPeer::new();
     let mut server_done = false;
+    // A message read while gathering changes that were already received (handled next).
+    let mut stashed: Option<Option<Result<WsMessage, _>>> = None;
     loop {
-        let next = tokio::select! {
-            n = tokio::time::timeout(cfg.read_timeout, stream.next()) => n,
-            _ = shared.kill.notified() => {
-                return Err(Failure::Transient("connection dropped".into()));
-            }
+        let next = match stashed.take() {
+            Some(n) => Ok(n),
+            None => tokio::select! {
+                n = tokio::time::timeout(cfg.read_timeout, stream.next()) => n,
+                _ = shared.kill.notified() => {
+                    return Err(Failure::Transient("connection dropped".into()));
+                }
+            },
         };
         let next = match next {
             Err(_) => {
@@ -631,16 +639,32 @@ where
             }
             Message::Changes(list) => {
                 st.received_changes += list.len() as u64;
-                let mut ids = Vec::new();
-                for bytes in list {
-                    let changes = parse_changes(&bytes).map_err(|e| {
-                        Failure::Fatal(format!("the server sent a bad change: {e}"))
-                    })?;
-                    st.doc
-                        .apply_parsed(changes)
-                        .map_err(|e| Failure::Fatal(format!("applying a change: {e}")))?;
-                    ids.extend_from_slice(st.doc.last_inserted());
+                // These and the changes already received after them, in one call: automerge's
+                // cost per call dominates, and a replica that fell behind catches up faster.
+                let mut changes = Vec::with_capacity(list.len());
+                let mut lists = vec![list];
+                while stashed.is_none() && lists.len() < MAX_GATHERED_MESSAGES {
+                    match stream.next().now_or_never() {
+                        None => break,
+                        Some(Some(Ok(WsMessage::Binary(b)))) => match Message::decode(&b) {
+                            Ok(Message::Changes(more)) => {
+                                st.received_changes += more.len() as u64;
+                                lists.push(more);
+                            }
+                            _ => stashed = Some(Some(Ok(WsMessage::Binary(b)))),
+                        },
+                        Some(other) => stashed = Some(other),
+                    }
                 }
+                for bytes in lists.iter().flatten() {
+                    changes.extend(parse_changes(bytes).map_err(|e| {
+                        Failure::Fatal(format!("the server sent a bad change: {e}"))
+                    })?);
+                }
+                st.doc
+                    .apply_parsed(changes)
+                    .map_err(|e| Failure::Fatal(format!("applying a change: {e}")))?;
+                let ids = st.doc.last_inserted().to_vec();
                 st.last_activity = Instant::now();
                 drop(st);
                 if !ids.is_empty() {

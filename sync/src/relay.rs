@@ -6,10 +6,12 @@
 //! - **Rooms** are actors (one task per loaded session) owning the session document. A change from
 //!   a peer is checked ([`Room::check_change`]: parse, dependencies, actor bound to that user, seq,
 //!   only inserts of valid ops into the op list, the fold's reference rules, the app's admission
-//!   check), applied in memory, stored durably through the group-commit writer, and only then
-//!   acknowledged to its sender and forwarded to the others. Sync-protocol replies are generated after
-//!   the batch is durable, so nothing that is not durable ever leaves the server. A refused change is
-//!   never stored; if it already touched the in-memory document, the room reloads from storage.
+//!   check), applied in memory (all the changes of a room's batch in one call; the reference rules
+//!   are checked on the result), stored durably through the group-commit writer, and only then
+//!   acknowledged to its sender and forwarded to the others (one frame per peer per batch).
+//!   Sync-protocol replies are generated after the batch is durable, so nothing that is not durable
+//!   ever leaves the server. A refused change is never stored; if it already touched the in-memory
+//!   document, the room reloads from storage and retries the batch's other messages one by one.
 //! - **Limits**: message and frame sizes, a bounded send queue per peer (a peer that does not keep
 //!   up is closed with [`close::TOO_SLOW`] and catches up when it reconnects), a token-bucket rate
 //!   limit per connection, an idle timeout, close codes with reasons.
@@ -857,6 +859,44 @@ fn remove_room<S>(inner: &Inner<S>, id: &str, me: &mpsc::Sender<RoomCmd>) {
     }
 }
 
+/// The change bytes the relay forwards in one message at most (a single larger change goes alone).
+const FORWARD_FRAME_BYTES: usize = MAX_MESSAGE_BYTES / 4;
+
+/// What the checks of one `Changes` message found.
+#[derive(Default)]
+struct Checked {
+    /// The fresh changes, in message order.
+    fresh: Vec<Admitted>,
+    to_apply: Vec<automerge::Change>,
+    /// Their ops, in message order.
+    new_ops: Vec<Op>,
+    hashes: HashSet<ChangeHash>,
+    /// Changes the document already has (acknowledged again).
+    dups: Vec<ChangeHash>,
+    seqs: HashMap<Vec<u8>, u64>,
+    new_chunks: Vec<(u64, Vec<u8>)>,
+}
+
+/// The checked changes of a batch, waiting to be applied together.
+#[derive(Default)]
+struct Staged {
+    /// The messages, for the one-by-one retry when the batch does not apply.
+    messages: Vec<StagedMessage>,
+    changes: Vec<automerge::Change>,
+    new_ops: Vec<Op>,
+    admitted: Vec<Admitted>,
+}
+
+/// One checked `Changes` message of a batch.
+struct StagedMessage {
+    peer: u64,
+    user: String,
+    role: Role,
+    changes: Vec<Vec<u8>>,
+    /// Its changes that were already stored (acknowledged again once the batch applies).
+    dups: Vec<ChangeHash>,
+}
+
 /// A change that passed the checks, waiting to be stored.
 struct Admitted {
     peer: u64,
@@ -974,6 +1014,7 @@ impl<S: LogStore> Room<S> {
         let mut acks: BTreeMap<u64, Vec<ChangeHash>> = BTreeMap::new();
         let mut syncs: Vec<(u64, Vec<u8>)> = Vec::new();
         let mut batch_hashes: HashSet<ChangeHash> = HashSet::new();
+        let mut staged = Staged::default();
         for cmd in batch {
             match cmd {
                 RoomCmd::Join {
@@ -984,6 +1025,9 @@ impl<S: LogStore> Room<S> {
                     control,
                     reply,
                 } => {
+                    // The welcome counts the ops of the changes checked before it.
+                    self.settle(&mut staged, &mut admitted, &mut acks, &mut batch_hashes)
+                        .await;
                     let welcome = Message::Welcome {
                         session: self.id.clone(),
                         user: user.clone(),
@@ -1048,24 +1092,29 @@ impl<S: LogStore> Room<S> {
                         continue;
                     };
                     let (user, role) = (slot.user.clone(), slot.role);
-                    match self.admit_changes(peer, &user, role, &changes, &mut batch_hashes) {
-                        Ok((mut new, dups)) => {
-                            acks.entry(peer).or_default().extend(dups);
-                            admitted.append(&mut new);
+                    match self.check_message(peer, &user, role, &changes, &batch_hashes) {
+                        Ok(checked) => {
+                            let dups = checked.dups.clone();
+                            let (fresh, to_apply, new_ops) =
+                                self.note_checked(checked, &mut batch_hashes);
+                            staged.admitted.extend(fresh);
+                            staged.changes.extend(to_apply);
+                            staged.new_ops.extend(new_ops);
+                            staged.messages.push(StagedMessage {
+                                peer,
+                                user,
+                                role,
+                                changes,
+                                dups,
+                            });
                         }
-                        Err((why, touched)) => {
-                            self.refuse(peer, why);
-                            if touched {
-                                // Store what passed before, then forget the refused change.
-                                self.flush(std::mem::take(&mut admitted), &mut acks).await;
-                                batch_hashes.clear();
-                                self.reload().await;
-                            }
-                        }
+                        Err(why) => self.refuse(peer, why),
                     }
                 }
             }
         }
+        self.settle(&mut staged, &mut admitted, &mut acks, &mut batch_hashes)
+            .await;
         self.flush(admitted, &mut acks).await;
         for (peer, hashes) in acks {
             if !hashes.is_empty() {
@@ -1125,22 +1174,42 @@ impl<S: LogStore> Room<S> {
                     .stats
                     .changes_stored
                     .fetch_add(admitted.len() as u64, Ordering::Relaxed);
-                let mut by_peer: BTreeMap<u64, Vec<&Admitted>> = BTreeMap::new();
-                for a in &admitted {
-                    by_peer.entry(a.peer).or_default().push(a);
+                // One frame per peer with everything of the batch it did not send (a replica
+                // applies a frame's changes in one call): the same frame for every peer that sent
+                // nothing, one of its own for each sender.
+                let senders: BTreeSet<u64> = admitted.iter().map(|a| a.peer).collect();
+                let frames_without = |from: Option<u64>| {
+                    let mut frames = Vec::new();
+                    let (mut list, mut bytes) = (Vec::new(), 0usize);
+                    for a in admitted.iter().filter(|a| Some(a.peer) != from) {
+                        // Well under what a peer accepts in one message.
+                        if !list.is_empty() && bytes + a.bytes.len() > FORWARD_FRAME_BYTES {
+                            frames.push(Bytes::from(
+                                Message::Changes(std::mem::take(&mut list)).encode(),
+                            ));
+                            bytes = 0;
+                        }
+                        bytes += a.bytes.len();
+                        list.push(a.bytes.clone());
+                    }
+                    if !list.is_empty() {
+                        frames.push(Bytes::from(Message::Changes(list).encode()));
+                    }
+                    frames
+                };
+                let for_all = frames_without(None);
+                let mut own: BTreeMap<u64, Vec<Bytes>> = BTreeMap::new();
+                for &from in &senders {
+                    own.insert(from, frames_without(Some(from)));
                 }
-                for (from, list) in &by_peer {
-                    let frame = Bytes::from(
-                        Message::Changes(list.iter().map(|a| a.bytes.clone()).collect()).encode(),
-                    );
-                    let others: Vec<u64> =
-                        self.peers.keys().copied().filter(|p| p != from).collect();
-                    for p in others {
+                let peers: Vec<u64> = self.peers.keys().copied().collect();
+                for p in peers {
+                    for frame in own.get(&p).unwrap_or(&for_all) {
                         self.send(p, frame.clone());
                     }
-                    acks.entry(*from)
-                        .or_default()
-                        .extend(list.iter().map(|a| a.hash));
+                }
+                for a in &admitted {
+                    acks.entry(a.peer).or_default().push(a.hash);
                 }
                 snapshot_in_background(&self.inner.store, &self.id, &mut self.loaded);
             }
@@ -1155,10 +1224,75 @@ impl<S: LogStore> Room<S> {
         }
     }
 
-    /// Checks one `Changes` message and applies what passes to the in-memory document. Returns the
-    /// admitted changes and the hashes of duplicates (already stored: acknowledged again). The error
-    /// says why, and whether the document was touched (then the room must reload).
-    fn admit_changes(
+    /// Applies the staged changes of a batch to the in-memory document in one call (automerge's
+    /// cost per call dominates: eight changes applied together cost about a third each of eight
+    /// applied one by one, `cargo bench -p hairbrush-sync --bench doc`), then checks the new ops'
+    /// list positions. What passes joins `admitted`. When the batch does not apply or an op breaks
+    /// the reference rules, what was admitted before is stored, the room reloads, and the staged
+    /// messages are retried one by one, so that only the offending peer is refused.
+    async fn settle(
+        &mut self,
+        staged: &mut Staged,
+        admitted: &mut Vec<Admitted>,
+        acks: &mut BTreeMap<u64, Vec<ChangeHash>>,
+        batch_hashes: &mut HashSet<ChangeHash>,
+    ) {
+        let staged = std::mem::take(staged);
+        if staged.messages.is_empty() {
+            return;
+        }
+        let applied = if staged.changes.is_empty() {
+            Ok(())
+        } else {
+            self.apply_checked(staged.changes, &staged.new_ops)
+        };
+        match applied {
+            Ok(()) => {
+                for m in staged.messages {
+                    acks.entry(m.peer).or_default().extend(m.dups);
+                }
+                admitted.extend(staged.admitted);
+            }
+            Err(_) => {
+                self.flush(std::mem::take(admitted), acks).await;
+                batch_hashes.clear();
+                self.reload().await;
+                for StagedMessage {
+                    peer,
+                    user,
+                    role,
+                    changes,
+                    ..
+                } in staged.messages
+                {
+                    if !self.peers.contains_key(&peer) {
+                        continue;
+                    }
+                    match self.admit_one(peer, &user, role, &changes, batch_hashes) {
+                        Ok((mut new, dups)) => {
+                            acks.entry(peer).or_default().extend(dups);
+                            admitted.append(&mut new);
+                        }
+                        Err((why, touched)) => {
+                            self.refuse(peer, why);
+                            if touched {
+                                // Store what passed before, then forget the refused change.
+                                self.flush(std::mem::take(admitted), acks).await;
+                                batch_hashes.clear();
+                                self.reload().await;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Checks one `Changes` message and applies what passes to the in-memory document on its own
+    /// (the retry of a batch that did not apply). Returns the admitted changes and the hashes of
+    /// duplicates (already stored: acknowledged again). The error says why, and whether the
+    /// document was touched (then the room must reload).
+    fn admit_one(
         &mut self,
         peer: u64,
         user: &str,
@@ -1166,34 +1300,91 @@ impl<S: LogStore> Room<S> {
         changes: &[Vec<u8>],
         batch_hashes: &mut HashSet<ChangeHash>,
     ) -> Result<(Vec<Admitted>, Vec<ChangeHash>), (String, bool)> {
+        let checked = self
+            .check_message(peer, user, role, changes, batch_hashes)
+            .map_err(|why| (why, false))?;
+        if checked.fresh.is_empty() {
+            return Ok((Vec::new(), checked.dups));
+        }
+        let dups = checked.dups.clone();
+        let (fresh, to_apply, new_ops) = self.note_checked(checked, batch_hashes);
+        self.apply_checked(to_apply, &new_ops)
+            .map_err(|why| (why, true))?;
+        Ok((fresh, dups))
+    }
+
+    /// Applies checked changes to the in-memory document and checks what automerge made of them.
+    /// An error means the document was touched: the room must reload.
+    fn apply_checked(
+        &mut self,
+        to_apply: Vec<automerge::Change>,
+        new_ops: &[Op],
+    ) -> Result<(), String> {
+        let before = self.loaded.doc.ops().len();
+        if let Err(e) = self.loaded.doc.apply_parsed(to_apply) {
+            return Err(format!("the changes do not apply: {e}"));
+        }
+        if self.loaded.doc.ops().len() != before + new_ops.len()
+            || !self.loaded.doc.missing_deps().is_empty()
+        {
+            return Err("the changes did not insert the ops they carry".into());
+        }
+        check_positions(self.loaded.doc.ops(), new_ops)
+    }
+
+    /// Records what a checked message brings (op ids, actors, seqs, chunks), so that the messages
+    /// after it in the batch are checked against it; returns its fresh changes, parsed changes and
+    /// ops, to be applied.
+    fn note_checked(
+        &mut self,
+        checked: Checked,
+        batch_hashes: &mut HashSet<ChangeHash>,
+    ) -> (Vec<Admitted>, Vec<automerge::Change>, Vec<Op>) {
+        for op in &checked.new_ops {
+            self.op_ids.insert(op.id);
+            self.actor_users
+                .entry(op.id.actor.0)
+                .or_insert_with(|| op.author.clone());
+        }
+        for (a, s) in checked.seqs {
+            self.actor_seq.insert(a, s);
+        }
+        self.chunks.extend(checked.new_chunks);
+        batch_hashes.extend(checked.hashes);
+        (checked.fresh, checked.to_apply, checked.new_ops)
+    }
+
+    /// The checks of one `Changes` message that need no list positions; the document is not
+    /// touched.
+    fn check_message(
+        &mut self,
+        peer: u64,
+        user: &str,
+        role: Role,
+        changes: &[Vec<u8>],
+        batch_hashes: &HashSet<ChangeHash>,
+    ) -> Result<Checked, String> {
         let mut parsed = Vec::new();
         for (k, bytes) in changes.iter().enumerate() {
-            let mut list = parse_changes(bytes).map_err(|e| (format!("change {k}: {e}"), false))?;
+            let mut list = parse_changes(bytes).map_err(|e| format!("change {k}: {e}"))?;
             match (list.pop(), list.is_empty()) {
                 (Some(c), true) => parsed.push((bytes, c)),
                 _ => {
-                    return Err((
-                        format!("change {k}: one automerge change per element expected"),
-                        false,
+                    return Err(format!(
+                        "change {k}: one automerge change per element expected"
                     ));
                 }
             }
         }
-        let mut dups = Vec::new();
-        let mut fresh = Vec::new();
-        let mut seqs: HashMap<Vec<u8>, u64> = HashMap::new();
-        let mut new_ops: Vec<Op> = Vec::new();
+        let mut checked = Checked::default();
         let mut new_ids: HashSet<OpId> = HashSet::new();
-        let mut to_apply = Vec::new();
-        let mut hashes = HashSet::new();
-        let mut new_chunks = Vec::new();
         for (k, (bytes, change)) in parsed.into_iter().enumerate() {
             let hash = change.hash();
             if batch_hashes.contains(&hash)
-                || hashes.contains(&hash)
+                || checked.hashes.contains(&hash)
                 || self.loaded.doc.has_change(&hash)
             {
-                dups.push(hash);
+                checked.dups.push(hash);
                 continue;
             }
             let ops = self
@@ -1202,49 +1393,23 @@ impl<S: LogStore> Room<S> {
                     role,
                     &change,
                     batch_hashes,
-                    &hashes,
-                    &mut seqs,
+                    &checked.hashes,
+                    &mut checked.seqs,
                     &mut new_ids,
-                    &mut new_chunks,
+                    &mut checked.new_chunks,
                 )
-                .map_err(|e| (format!("change {k} ({}): {e}", short_hash(&hash)), false))?;
-            hashes.insert(hash);
-            fresh.push(Admitted {
+                .map_err(|e| format!("change {k} ({}): {e}", short_hash(&hash)))?;
+            checked.hashes.insert(hash);
+            checked.fresh.push(Admitted {
                 peer,
                 bytes: bytes.clone(),
                 hash,
                 n_ops: ops.len() as i64,
             });
-            new_ops.extend(ops);
-            to_apply.push(change);
+            checked.new_ops.extend(ops);
+            checked.to_apply.push(change);
         }
-        if fresh.is_empty() {
-            return Ok((fresh, dups));
-        }
-        let before = self.loaded.doc.ops().len();
-        if let Err(e) = self.loaded.doc.apply_parsed(to_apply) {
-            return Err((format!("the changes do not apply: {e}"), true));
-        }
-        if self.loaded.doc.ops().len() != before + new_ops.len()
-            || !self.loaded.doc.missing_deps().is_empty()
-        {
-            return Err(("the changes did not insert the ops they carry".into(), true));
-        }
-        if let Err(e) = check_positions(self.loaded.doc.ops(), &new_ops) {
-            return Err((e, true));
-        }
-        for op in &new_ops {
-            self.op_ids.insert(op.id);
-            self.actor_users
-                .entry(op.id.actor.0)
-                .or_insert_with(|| user.to_string());
-        }
-        for (a, s) in seqs {
-            self.actor_seq.insert(a, s);
-        }
-        self.chunks.extend(new_chunks);
-        batch_hashes.extend(hashes);
-        Ok((fresh, dups))
+        Ok(checked)
     }
 
     /// The checks of one change that need no list positions.

@@ -388,6 +388,75 @@ async fn invalid_and_forged_ops_are_refused_and_never_stored() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_change_amid_a_burst_costs_the_others_nothing() {
+    // The room checks a batch's changes one message at a time but applies them together; a change
+    // that breaks the reference rules only shows once applied. Whether or not it shares a batch
+    // with the good client's burst, only it is refused and every other change is stored.
+    let s = setup("bad-amid-burst", RelayConfig::default()).await;
+    let before = stored_len(&s).await;
+    let ana = ActorId::for_name("ana-device");
+    let bad = Op {
+        id: OpId { actor: ana, seq: 1 },
+        author: "ana".into(),
+        time_ms: 0,
+        body: OpBody::Delete {
+            strips: vec![StripId {
+                op: OpId {
+                    actor: ana,
+                    seq: 99,
+                },
+                index: 0,
+            }],
+        },
+    };
+    let change = replica(&s, ana)
+        .await
+        .append_unchecked(vec![bad.encode().expect("encode")])
+        .expect("change");
+    let mut ws = raw(&s.url, Some(&s.tokens[0])).await.expect("connects");
+    let ops = s.good.state().doc.ops().to_vec();
+    let mut maker = OpMaker::resume(ActorId::for_name("bo-device"), &ops);
+    const BURST: usize = 300;
+    for k in 0..BURST {
+        let x = 0.1 + k as f32 * 1e-3;
+        let op = maker.op(
+            "bo",
+            k as u64,
+            OpBody::free_guide(vec![Vec3::new(x, 8.4, 0.6), Vec3::new(x, 8.0, 0.8)]),
+        );
+        s.good.submit(&[op]).expect("submit");
+        if k == BURST / 2 {
+            send(
+                &mut ws,
+                Ws::Binary(Message::Changes(vec![change.clone()]).encode().into()),
+            )
+            .await;
+        }
+    }
+    let (msgs, closed) = until_close(&mut ws).await;
+    let error = msgs.iter().find_map(|m| match m {
+        Message::Error { message, .. } => Some(message.clone()),
+        _ => None,
+    });
+    assert!(
+        error
+            .as_deref()
+            .is_some_and(|e| e.contains("no earlier op created")),
+        "{error:?}"
+    );
+    assert_eq!(closed.map(|c| c.0), Some(close::REFUSED));
+    s.good
+        .wait_caught_up(Duration::from_secs(20))
+        .await
+        .expect("the whole burst is acknowledged");
+    assert_eq!(stored_len(&s).await, before + BURST);
+    let ops = stored_ops(&s.db, &s.session).await.expect("ops");
+    assert!(ops.iter().all(|o| o.author != "ana"));
+    hairbrush_tests::collab::fold_hash(&ops).expect("the stored log folds");
+    good_client_still_served(&s, 1000).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_revoked_and_foreign_tokens_are_refused_before_the_upgrade() {
     let cfg = RelayConfig {
         token_recheck: Duration::from_millis(200),
