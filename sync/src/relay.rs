@@ -1564,20 +1564,26 @@ fn check_positions(ops: &[Op], new_ops: &[Op]) -> Result<(), String> {
     positions.sort_unstable();
     for i in positions {
         let op = &ops[i];
-        let refs = admit::references(op);
-        let mut found: HashMap<OpId, &Op> = HashMap::new();
-        if !refs.is_empty() {
-            let want: HashSet<OpId> = refs.into_iter().collect();
+        let mut want = admit::references(op);
+        want.sort_unstable();
+        want.dedup();
+        // An op references a few others, often far back: comparing each earlier id with a short
+        // sorted list is cheaper than hashing it.
+        let mut found: Vec<(OpId, &Op)> = Vec::with_capacity(want.len());
+        if !want.is_empty() {
             for earlier in ops[..i].iter().rev() {
-                if want.contains(&earlier.id) {
-                    found.insert(earlier.id, earlier);
+                if want.binary_search(&earlier.id).is_ok() {
+                    found.push((earlier.id, earlier));
                     if found.len() == want.len() {
                         break;
                     }
                 }
             }
         }
-        admit::check_op(op, |id| found.get(id).copied()).map_err(|e| e.to_string())?;
+        admit::check_op(op, |id| {
+            found.iter().find(|(f, _)| f == id).map(|(_, o)| *o)
+        })
+        .map_err(|e| e.to_string())?;
     }
     Ok(())
 }
