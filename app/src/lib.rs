@@ -4,6 +4,8 @@
 //! styles, and the headless demo. `main.rs` only parses arguments and calls in here, so that tests
 //! can drive the same code.
 
+#![forbid(unsafe_code)]
+
 pub mod cli;
 pub mod collab_cmd;
 pub mod context;

@@ -22,6 +22,8 @@
 //! assert_eq!(mesh.positions.len(), 30 * 5);
 //! ```
 
+#![forbid(unsafe_code)]
+
 pub mod brush;
 pub mod db;
 pub mod distance;

@@ -6,6 +6,8 @@
 //! inference behind core's `StyleClassifier` trait ([`classifier`]). One network covers every style
 //! of the database (scalp, beard and eyebrow).
 
+#![forbid(unsafe_code)]
+
 pub mod classifier;
 pub mod data;
 pub mod error;

@@ -10,6 +10,8 @@
 //!
 //! Storage knows nothing of ops: it keeps opaque change bytes and counts.
 
+#![forbid(unsafe_code)]
+
 use sha2::{Digest, Sha256};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,

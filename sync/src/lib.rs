@@ -23,6 +23,8 @@
 //! library the headless client, the load test and the editors use, [`persist`] loading a session
 //! from storage.
 
+#![forbid(unsafe_code)]
+
 use automerge::sync::{self, SyncDoc};
 use automerge::transaction::CommitOptions;
 use automerge::transaction::Transactable;
