@@ -374,9 +374,15 @@ impl<S: LogStore> Relay<S> {
         let shut = |code: u16, why: String| {
             let _ = control.try_send((code, why));
         };
-        let mut recheck = tokio::time::interval(cfg.token_recheck);
+        // Connections that joined together would all query storage in the same instant, in front
+        // of the writer: each starts at its own offset within the period (still one check per
+        // period).
+        let offset = cfg.token_recheck.mul_f64((peer % 64) as f64 / 64.0);
+        let mut recheck = tokio::time::interval_at(
+            tokio::time::Instant::now() + offset + cfg.token_recheck / 64,
+            cfg.token_recheck,
+        );
         recheck.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        recheck.tick().await;
         let idle = tokio::time::sleep(cfg.idle_timeout);
         tokio::pin!(idle);
         loop {
