@@ -167,8 +167,8 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     if !(1..=10_000).contains(&args.per_count) {
         bail!("--per-count must be 1..=10000");
     }
-    // Inference is timed on one thread (candle reads RAYON_NUM_THREADS at every product): run
-    // again with it set when it is not.
+    // Inference is timed on one thread (candle reads RAYON_NUM_THREADS at every product). `main`
+    // sets it to 1 when it is unset; a different value from the caller's environment gets a re-run.
     if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
         let status = std::process::Command::new(std::env::current_exe()?)
             .args(std::env::args_os().skip(1))

@@ -1100,8 +1100,7 @@ impl<S: LogStore> Room<S> {
                     let (user, role) = (slot.user.clone(), slot.role);
                     match self.check_message(peer, &user, role, &changes, &batch_hashes) {
                         Ok(checked) => {
-                            let dups = checked.dups.clone();
-                            let (fresh, to_apply, new_ops) =
+                            let (fresh, to_apply, new_ops, dups) =
                                 self.note_checked(checked, &mut batch_hashes);
                             staged.admitted.extend(fresh);
                             staged.changes.extend(to_apply);
@@ -1203,7 +1202,11 @@ impl<S: LogStore> Room<S> {
                     }
                     frames
                 };
-                let for_all = frames_without(None);
+                let for_all = if self.peers.keys().any(|p| !senders.contains(p)) {
+                    frames_without(None)
+                } else {
+                    Vec::new()
+                };
                 let mut own: BTreeMap<u64, Vec<Bytes>> = BTreeMap::new();
                 for &from in &senders {
                     own.insert(from, frames_without(Some(from)));
@@ -1260,9 +1263,7 @@ impl<S: LogStore> Room<S> {
                 admitted.extend(staged.admitted);
             }
             Err(_) => {
-                self.flush(std::mem::take(admitted), acks).await;
-                batch_hashes.clear();
-                self.reload().await;
+                self.store_and_reload(admitted, acks, batch_hashes).await;
                 for StagedMessage {
                     peer,
                     user,
@@ -1283,15 +1284,26 @@ impl<S: LogStore> Room<S> {
                             self.refuse(peer, why);
                             if touched {
                                 // Store what passed before, then forget the refused change.
-                                self.flush(std::mem::take(admitted), acks).await;
-                                batch_hashes.clear();
-                                self.reload().await;
+                                self.store_and_reload(admitted, acks, batch_hashes).await;
                             }
                         }
                     }
                 }
             }
         }
+    }
+
+    /// Stores what was admitted so far, forgets the rest of the batch and reloads the document from
+    /// storage (after a change that touched the in-memory document was refused).
+    async fn store_and_reload(
+        &mut self,
+        admitted: &mut Vec<Admitted>,
+        acks: &mut BTreeMap<u64, Vec<ChangeHash>>,
+        batch_hashes: &mut HashSet<ChangeHash>,
+    ) {
+        self.flush(std::mem::take(admitted), acks).await;
+        batch_hashes.clear();
+        self.reload().await;
     }
 
     /// Checks one `Changes` message and applies what passes to the in-memory document on its own
@@ -1312,8 +1324,7 @@ impl<S: LogStore> Room<S> {
         if checked.fresh.is_empty() {
             return Ok((Vec::new(), checked.dups));
         }
-        let dups = checked.dups.clone();
-        let (fresh, to_apply, new_ops) = self.note_checked(checked, batch_hashes);
+        let (fresh, to_apply, new_ops, dups) = self.note_checked(checked, batch_hashes);
         self.apply_checked(to_apply, &new_ops)
             .map_err(|why| (why, true))?;
         Ok((fresh, dups))
@@ -1340,12 +1351,17 @@ impl<S: LogStore> Room<S> {
 
     /// Records what a checked message brings (op ids, actors, seqs, chunks), so that the messages
     /// after it in the batch are checked against it; returns its fresh changes, parsed changes and
-    /// ops, to be applied.
+    /// ops, to be applied, and its duplicates.
     fn note_checked(
         &mut self,
         checked: Checked,
         batch_hashes: &mut HashSet<ChangeHash>,
-    ) -> (Vec<Admitted>, Vec<automerge::Change>, Vec<Op>) {
+    ) -> (
+        Vec<Admitted>,
+        Vec<automerge::Change>,
+        Vec<Op>,
+        Vec<ChangeHash>,
+    ) {
         for op in &checked.new_ops {
             self.op_ids.insert(op.id);
             self.actor_users
@@ -1357,7 +1373,12 @@ impl<S: LogStore> Room<S> {
         }
         self.chunks.extend(checked.new_chunks);
         batch_hashes.extend(checked.hashes);
-        (checked.fresh, checked.to_apply, checked.new_ops)
+        (
+            checked.fresh,
+            checked.to_apply,
+            checked.new_ops,
+            checked.dups,
+        )
     }
 
     /// The checks of one `Changes` message that need no list positions; the document is not
