@@ -30,6 +30,10 @@ pub struct TrainArgs {
     /// Epochs (of 100 batches of 64 queries).
     #[arg(long, default_value_t = TrainConfig::default().epochs)]
     pub epochs: usize,
+    /// Further variations per generated style drawn beside the database's training variations
+    /// (never the held-out ones); 0 trains on the database alone.
+    #[arg(long, default_value_t = TrainConfig::default().extra_variations)]
+    pub extra_variations: usize,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -78,6 +82,9 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(1..=1000).contains(&args.epochs) {
         bail!("--epochs must be 1..=1000");
     }
+    if args.extra_variations > 200 {
+        bail!("--extra-variations must be 0..=200");
+    }
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -86,6 +93,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     let settings = TrainConfig {
         seed: args.seed,
         epochs: args.epochs,
+        extra_variations: args.extra_variations,
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -141,6 +149,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         epochs: settings.epochs,
         steps: settings.epochs * settings.steps_per_epoch,
         batch: settings.batch,
+        extra_variations: settings.extra_variations,
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,

@@ -328,3 +328,33 @@ fn one_style_alone_equals_its_place_in_the_database() {
     }
     assert!(Database::generate_style(head, DEFAULT_SEED, "scalp-nope").is_err());
 }
+
+#[test]
+fn extra_variations_are_new_shapes_over_the_same_strips() {
+    let (head, db) = world();
+    for id in ["scalp-short-bangs", "beard-goatee", "eyebrow-arched"] {
+        let k = db.styles.iter().position(|s| s.id == id).expect("exists");
+        let style = &db.styles[k];
+        let extra = db.extra_variations(head, k, 3).expect("generates");
+        assert_eq!(extra.len(), 3, "{id}");
+        assert_eq!(extra, db.extra_variations(head, k, 3).expect("again"));
+        for model in &extra {
+            assert_eq!(model.len(), style.n_strips(), "{id}");
+            // Same roots as every model of the style, and a shape none of them has.
+            for (axis, info) in model.iter().zip(&style.strips) {
+                assert_eq!(axis[0], info.root, "{id}");
+                assert!(axis.iter().all(|p| p.is_finite()));
+            }
+            assert!(style.models.iter().all(|m| m != model), "{id}");
+        }
+        assert_ne!(extra[0], extra[1], "{id}");
+    }
+    // Imported styles have a fixed hand-made set of variations: no extras.
+    let k = db
+        .styles
+        .iter()
+        .position(|s| s.id == "scalp-import-bob01")
+        .expect("exists");
+    assert!(db.extra_variations(head, k, 3).expect("answers").is_empty());
+    assert!(db.extra_variations(head, db.styles.len(), 1).is_err());
+}

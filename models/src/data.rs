@@ -20,6 +20,23 @@ pub enum Split {
     Train,
     /// The held-out variations.
     HeldOut,
+    /// Every model of the style: for a training pool ([`training_pool`]), which holds no
+    /// held-out variation.
+    All,
+}
+
+/// The database as training sees it: each style's training variations followed by `extra` further
+/// variations drawn the way the database's own are ([`Database::extra_variations`]; none for
+/// imported styles). The held-out variations are not in it. Draw from it with [`Split::All`].
+pub fn training_pool(db: &Database, head: &Head, extra: usize) -> hairbrush_core::Result<Database> {
+    let mut pool = db.clone();
+    for (k, style) in pool.styles.iter_mut().enumerate() {
+        let keep = models_of(style, Split::Train);
+        let mut models: Vec<Vec<Axis>> = keep.iter().map(|&m| style.models[m].clone()).collect();
+        models.extend(db.extra_variations(head, k, extra)?);
+        style.models = models;
+    }
+    Ok(pool)
 }
 
 /// How far beyond a pair of training models a mixed variation may lie (as a fraction of their
@@ -38,6 +55,7 @@ pub fn models_of(style: &Style, split: Split) -> Vec<usize> {
     match split {
         Split::Train => (0..n - held).collect(),
         Split::HeldOut => (n - held..n).collect(),
+        Split::All => (0..n).collect(),
     }
 }
 
@@ -95,7 +113,7 @@ pub fn draw_query(
     // models. They share one topology, so a blend of them (a little beyond the pair, too) is another
     // plausible variation of the style: training then covers the space between the variations it
     // sees instead of those few shapes alone, which is where held-out variations lie.
-    let mix = (split == Split::Train && models.len() >= 2 && rng.below(2) == 0).then(|| {
+    let mix = (split != Split::HeldOut && models.len() >= 2 && rng.below(2) == 0).then(|| {
         let other = models[(model_slot + 1 + rng.below(models.len() - 1)) % models.len()];
         (other, rng.range(-MIX_BEYOND, 1.0 + MIX_BEYOND))
     });

@@ -14,6 +14,9 @@ pub enum ModelError {
     /// Input the network cannot take.
     #[error("invalid network input: {0}")]
     Input(String),
+    /// Generating training data from the database failed.
+    #[error("training data: {0}")]
+    Data(#[from] hairbrush_core::CoreError),
     /// A tensor operation failed.
     #[error("tensor operation failed: {0}")]
     Candle(#[from] candle_core::Error),

@@ -60,6 +60,14 @@ pub fn pair_rows(strips: &[StripInput]) -> Vec<f32> {
     out
 }
 
+/// The strips of axes in any order, normalised and in canonical order, flattened (n × 90): the input
+/// of [`crate::net::Model::forward_strip_batch`].
+pub fn strips_of_axes(axes: &[Axis], frame: &HeadFrame) -> Vec<f32> {
+    let mut strips: Vec<StripInput> = axes.iter().map(|a| normalise(a, frame)).collect();
+    canonical_order(&mut strips);
+    strips.into_iter().flatten().collect()
+}
+
 /// The pair rows of axes in any order.
 pub fn pairs_of_axes(axes: &[Axis], frame: &HeadFrame) -> Vec<f32> {
     let mut strips: Vec<StripInput> = axes.iter().map(|a| normalise(a, frame)).collect();

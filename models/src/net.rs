@@ -66,27 +66,44 @@ impl Model {
     /// [`Model::forward`] on their pairs, cheaper: the first layer is linear in each half of a pair,
     /// so it is applied once per strip (`W₁ = [A B]`, `A·sᵢ + B·sⱼ + b`) and only summed per pair.
     pub fn forward_strips(&self, strips: &Tensor) -> Result<Tensor> {
-        let n = strips.dim(0)?;
+        let (n, width) = strips.dims2()?;
+        self.forward_strip_batch(&strips.reshape((1, n, width))?)
+    }
+
+    /// Logits (batch, n_styles) for `strips` of shape (batch, n, 90), each query's strips in
+    /// canonical order: [`Model::forward_strips`] of a whole batch (what training runs).
+    pub fn forward_strip_batch(&self, strips: &Tensor) -> Result<Tensor> {
+        let (batch, n, width) = strips.dims3()?;
         let half = PAIR_INPUT / 2;
+        let flat = strips.reshape((batch * n, width))?;
         let w1 = self.pair_fc1.weight();
-        let first = strips.matmul(&w1.narrow(1, 0, half)?.t()?)?;
-        let second = strips.matmul(&w1.narrow(1, half, half)?.t()?)?;
-        let (left, right): (Vec<u32>, Vec<u32>) = if n == 1 {
-            (vec![0], vec![0])
+        let first = flat.matmul(&w1.narrow(1, 0, half)?.t()?)?;
+        let second = flat.matmul(&w1.narrow(1, half, half)?.t()?)?;
+        let pairs: Vec<(u32, u32)> = if n == 1 {
+            vec![(0, 0)]
         } else {
             (0..n as u32)
                 .flat_map(|i| (i + 1..n as u32).map(move |j| (i, j)))
-                .unzip()
+                .collect()
         };
+        let n_pairs = pairs.len();
+        let (left, right): (Vec<u32>, Vec<u32>) = (0..batch as u32)
+            .flat_map(|b| {
+                pairs
+                    .iter()
+                    .map(move |&(i, j)| (b * n as u32 + i, b * n as u32 + j))
+            })
+            .unzip();
         let device = strips.device();
-        let left = Tensor::from_vec(left.clone(), left.len(), device)?;
-        let right = Tensor::from_vec(right.clone(), right.len(), device)?;
+        let left = Tensor::from_vec(left, batch * n_pairs, device)?;
+        let right = Tensor::from_vec(right, batch * n_pairs, device)?;
         let mut x = (first.index_select(&left, 0)? + second.index_select(&right, 0)?)?;
         if let Some(b) = self.pair_fc1.bias() {
             x = x.broadcast_add(b)?;
         }
         let x = self.pair_fc2.forward(&x.relu()?)?.relu()?;
-        let pooled = x.max_keepdim(0)?;
+        let hidden = x.dim(1)?;
+        let pooled = x.reshape((batch, n_pairs, hidden))?.max(1)?;
         let x = self.head_fc1.forward(&pooled)?.relu()?;
         self.head_fc2.forward(&x)
     }

@@ -2,9 +2,9 @@
 //! order (candle's CPU device cannot be seeded), batches of generated queries ([`crate::data`]) with
 //! one strip count per batch, AdamW, cross-entropy. Deterministic for a seed.
 
-use crate::data::{Split, draw_query};
+use crate::data::{Split, draw_query, training_pool};
 use crate::error::{ModelError, Result};
-use crate::features::{Perturbation, n_pairs, pairs_of_axes};
+use crate::features::{Perturbation, strips_of_axes};
 use crate::net::{Config, Model, PAIR_INPUT};
 use candle_core::{D, DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -27,6 +27,9 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     /// How drawn strokes differ from database strips.
     pub perturbation: Perturbation,
+    /// Further variations per generated style that training draws from besides the database's
+    /// own training variations ([`training_pool`]).
+    pub extra_variations: usize,
 }
 
 impl Default for TrainConfig {
@@ -38,6 +41,7 @@ impl Default for TrainConfig {
             batch: 64,
             learning_rate: 2e-3,
             perturbation: Perturbation::default(),
+            extra_variations: 16,
         }
     }
 }
@@ -105,6 +109,7 @@ pub fn train(
             ..ParamsAdamW::default()
         },
     )?;
+    let pool = training_pool(db, head, settings.extra_variations)?;
     let frame = head.frame();
     let mut rng = SplitMix64::new(settings.seed ^ 0xda7a_0002);
     let total = settings.epochs * settings.steps_per_epoch;
@@ -118,29 +123,29 @@ pub fn train(
         };
         optimizer.set_learning_rate(lr);
         let n_strips = 1 + rng.below(10);
-        let mut rows = Vec::with_capacity(settings.batch * n_pairs(n_strips) * PAIR_INPUT);
+        let mut rows = Vec::with_capacity(settings.batch * n_strips * PAIR_INPUT / 2);
         let mut labels = Vec::with_capacity(settings.batch);
         for _ in 0..settings.batch {
-            let style = rng.below(db.styles.len());
+            let style = rng.below(pool.styles.len());
             let q = draw_query(
-                db,
+                &pool,
                 head,
                 style,
                 n_strips,
-                Split::Train,
+                Split::All,
                 &settings.perturbation,
                 &mut rng,
             );
-            rows.extend(pairs_of_axes(&q.axes, &frame));
+            rows.extend(strips_of_axes(&q.axes, &frame));
             labels.push(q.style as u32);
         }
-        let pairs = Tensor::from_vec(
+        let strips = Tensor::from_vec(
             rows,
-            (settings.batch, n_pairs(n_strips), PAIR_INPUT),
+            (settings.batch, n_strips, PAIR_INPUT / 2),
             &Device::Cpu,
         )?;
         let targets = Tensor::from_vec(labels, settings.batch, &Device::Cpu)?;
-        let logits = model.forward(&pairs)?;
+        let logits = model.forward_strip_batch(&strips)?;
         let loss = candle_nn::loss::cross_entropy(&logits, &targets)?;
         optimizer.backward_step(&loss)?;
         let predicted = logits.argmax(D::Minus1)?;

@@ -45,6 +45,10 @@ pub struct WeightsMeta {
     pub steps: usize,
     /// Queries per batch.
     pub batch: usize,
+    /// Further variations per generated style training drew from (0 in files from before they
+    /// existed).
+    #[serde(default)]
+    pub extra_variations: usize,
     /// Wall-clock training time (s).
     pub train_seconds: f64,
     /// Accuracy on the check set.

@@ -7,8 +7,9 @@ use hairbrush_core::db::{DEFAULT_SEED, Database};
 use hairbrush_core::glam::Vec3;
 use hairbrush_core::head::{Head, HeadFrame};
 use hairbrush_core::strip::Axis;
+use hairbrush_models::data::{Split, models_of, training_pool};
 use hairbrush_models::eval::{evaluate, held_out};
-use hairbrush_models::features::{n_pairs, pairs_of_axes};
+use hairbrush_models::features::{n_pairs, pairs_of_axes, strips_of_axes};
 use hairbrush_models::net::{Config, PAIR_INPUT};
 use hairbrush_models::train::init;
 use hairbrush_models::weights::{SHIPPED_META, SHIPPED_WEIGHTS, WeightsMeta, load, shipped};
@@ -31,6 +32,47 @@ fn axes(n: usize) -> Vec<Axis> {
             })
         })
         .collect()
+}
+
+#[test]
+fn the_batched_strip_forward_agrees_with_the_pair_forward() {
+    let cfg = config(7);
+    let (_, model) = init(&cfg, 5).expect("init");
+    let frame = HeadFrame::HM08;
+    for n in [1usize, 2, 6] {
+        // Three queries of n strips each, different strips per query.
+        let queries: Vec<Vec<_>> = (0..3)
+            .map(|b| {
+                let mut a = axes(n + b);
+                a.split_off(b)
+            })
+            .collect();
+        let mut rows = Vec::new();
+        let mut strips = Vec::new();
+        for q in &queries {
+            rows.extend(pairs_of_axes(q, &frame));
+            strips.extend(strips_of_axes(q, &frame));
+        }
+        let pairs =
+            Tensor::from_vec(rows, (3, n_pairs(n), PAIR_INPUT), &Device::Cpu).expect("pairs");
+        let strips =
+            Tensor::from_vec(strips, (3, n, PAIR_INPUT / 2), &Device::Cpu).expect("strips");
+        let slow: Vec<f32> = model
+            .forward(&pairs)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1())
+            .expect("forward");
+        let fast: Vec<f32> = model
+            .forward_strip_batch(&strips)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1())
+            .expect("batched forward");
+        assert_eq!(slow.len(), 3 * 7);
+        assert_eq!(fast.len(), slow.len());
+        for (a, b) in slow.iter().zip(&fast) {
+            assert!((a - b).abs() < 1e-4, "{n} strips: {a} vs {b}");
+        }
+    }
 }
 
 #[test]
@@ -125,4 +167,25 @@ fn corrupt_or_mismatched_weights_get_clear_errors() {
     assert!(matches!(err, ModelError::Metadata(_)), "{err}");
     let truncated = &SHIPPED_WEIGHTS[..SHIPPED_WEIGHTS.len() / 2];
     assert!(PairNet::from_safetensors(truncated, meta.config, frame).is_err());
+}
+
+#[test]
+fn the_training_pool_holds_no_held_out_variation() {
+    let head = Head::hm08().expect("head");
+    let db = Database::generate(&head, DEFAULT_SEED).expect("db");
+    let pool = training_pool(&db, &head, 2).expect("pool");
+    assert_eq!(pool.styles.len(), db.styles.len());
+    for (style, pooled) in db.styles.iter().zip(&pool.styles) {
+        assert_eq!(pooled.strips, style.strips, "{}", style.id);
+        assert_eq!(pooled.clusters, style.clusters, "{}", style.id);
+        for m in models_of(style, Split::HeldOut) {
+            assert!(!pooled.models.contains(&style.models[m]), "{}", style.id);
+        }
+        let train = models_of(style, Split::Train);
+        for &m in &train {
+            assert!(pooled.models.contains(&style.models[m]), "{}", style.id);
+        }
+        let extra = if style.source == "generated" { 2 } else { 0 };
+        assert_eq!(pooled.models.len(), train.len() + extra, "{}", style.id);
+    }
 }

@@ -209,6 +209,7 @@ fn generate_facial(
     plan_at: &dyn Fn(Vec3, &VariationParams) -> StrandPlan,
     seed: u64,
     curliness_levels: u8,
+    variations: std::ops::Range<usize>,
 ) -> Result<Style> {
     let frame = head.frame();
     let roots = head.sample_surface(
@@ -238,8 +239,8 @@ fn generate_facial(
             clearance,
         })
         .collect();
-    let mut models = Vec::with_capacity(FACIAL_MODELS);
-    for j in 0..FACIAL_MODELS {
+    let mut models = Vec::with_capacity(variations.len());
+    for j in variations {
         let mut params = VariationParams::for_variation(j, seed);
         // Facial hair varies less in direction than scalp hair.
         params.sweep *= 0.4;
@@ -269,6 +270,16 @@ fn generate_facial(
 
 /// Generates one beard or mustache style.
 pub fn generate_beard(head: &Head, spec: &BeardSpec, seed: u64) -> Result<Style> {
+    generate_beard_variations(head, spec, seed, 0..FACIAL_MODELS)
+}
+
+/// [`generate_beard`] with the models of `variations` (see [`super::scalp::generate_variations`]).
+pub fn generate_beard_variations(
+    head: &Head,
+    spec: &BeardSpec,
+    seed: u64,
+    variations: std::ops::Range<usize>,
+) -> Result<Style> {
     let r = head.frame().radius;
     let length = spec.length * r;
     let plan_at = |q: Vec3, p: &VariationParams| {
@@ -307,11 +318,22 @@ pub fn generate_beard(head: &Head, spec: &BeardSpec, seed: u64) -> Result<Style>
         &plan_at,
         seed,
         3,
+        variations,
     )
 }
 
 /// Generates one eyebrow style.
 pub fn generate_eyebrow(head: &Head, spec: &EyebrowSpec, seed: u64) -> Result<Style> {
+    generate_eyebrow_variations(head, spec, seed, 0..FACIAL_MODELS)
+}
+
+/// [`generate_eyebrow`] with the models of `variations` (see [`super::scalp::generate_variations`]).
+pub fn generate_eyebrow_variations(
+    head: &Head,
+    spec: &EyebrowSpec,
+    seed: u64,
+    variations: std::ops::Range<usize>,
+) -> Result<Style> {
     let r = head.frame().radius;
     let spec_copy = *spec;
     let region = move |q: Vec3| in_brow(&spec_copy, q);
@@ -346,5 +368,6 @@ pub fn generate_eyebrow(head: &Head, spec: &EyebrowSpec, seed: u64) -> Result<St
         &plan_at,
         seed,
         1,
+        variations,
     )
 }

@@ -276,29 +276,101 @@ impl Database {
     }
 
     fn style_job(head: &Head, seed: u64, k: usize) -> Result<Style> {
+        let n_scalp = scalp::specs().len();
+        let n_imported = imported::MAKEHUMAN_HAIR.len();
+        if (n_scalp..n_scalp + n_imported).contains(&k) {
+            let i = k - n_scalp;
+            return imported::generate(head, i, seed.wrapping_add(4000 + i as u64));
+        }
+        let n_models = if k < n_scalp {
+            scalp::SCALP_MODELS
+        } else {
+            facial::FACIAL_MODELS
+        };
+        let mut style = Self::generated_style(head, seed, k, 0..n_models)?.ok_or_else(|| {
+            CoreError::Unknown {
+                what: "style index",
+                value: k.to_string(),
+            }
+        })?;
+        style.clusters = cluster::representative_clusters(&style);
+        Ok(style)
+    }
+
+    /// Generated style `k` (in database order) with the models of `variations`, without clusters;
+    /// `None` for an imported style or an index past the last style.
+    fn generated_style(
+        head: &Head,
+        seed: u64,
+        k: usize,
+        variations: std::ops::Range<usize>,
+    ) -> Result<Option<Style>> {
         let scalp_specs = scalp::specs();
         let beard_specs = facial::beard_specs();
         let eyebrow_specs = facial::eyebrow_specs();
         let n_imported = imported::MAKEHUMAN_HAIR.len();
         let (n_scalp, n_beard) = (scalp_specs.len(), beard_specs.len());
-        let mut style = if k < n_scalp {
-            scalp::generate(head, &scalp_specs[k], seed.wrapping_add(1000 + k as u64))?
+        Ok(Some(if k < n_scalp {
+            scalp::generate_variations(
+                head,
+                &scalp_specs[k],
+                seed.wrapping_add(1000 + k as u64),
+                None,
+                variations,
+            )?
         } else if k < n_scalp + n_imported {
-            let i = k - n_scalp;
-            return imported::generate(head, i, seed.wrapping_add(4000 + i as u64));
+            return Ok(None);
         } else if k < n_scalp + n_imported + n_beard {
             let b = k - n_scalp - n_imported;
-            facial::generate_beard(head, &beard_specs[b], seed.wrapping_add(2000 + b as u64))?
+            facial::generate_beard_variations(
+                head,
+                &beard_specs[b],
+                seed.wrapping_add(2000 + b as u64),
+                variations,
+            )?
         } else {
             let e = k - n_scalp - n_imported - n_beard;
-            let spec = eyebrow_specs.get(e).ok_or_else(|| CoreError::Unknown {
+            let Some(spec) = eyebrow_specs.get(e) else {
+                return Ok(None);
+            };
+            facial::generate_eyebrow_variations(
+                head,
+                spec,
+                seed.wrapping_add(3000 + e as u64),
+                variations,
+            )?
+        }))
+    }
+
+    /// `extra` further variations of style `index` of this database, drawn the way its own are
+    /// (variation indices after the database's last): models only, over the same strips. Empty for
+    /// an imported style, whose variations are a fixed hand-made set. Training uses them to see more
+    /// of a style's shapes than the database holds; the database's own held-out variations are never
+    /// among them.
+    pub fn extra_variations(
+        &self,
+        head: &Head,
+        index: usize,
+        extra: usize,
+    ) -> Result<Vec<Vec<Axis>>> {
+        let Some(style) = self.styles.get(index) else {
+            return Err(CoreError::Unknown {
                 what: "style index",
-                value: k.to_string(),
-            })?;
-            facial::generate_eyebrow(head, spec, seed.wrapping_add(3000 + e as u64))?
+                value: index.to_string(),
+            });
         };
-        style.clusters = cluster::representative_clusters(&style);
-        Ok(style)
+        let n = style.models.len();
+        let Some(more) = Self::generated_style(head, self.seed, index, n..n + extra)? else {
+            return Ok(Vec::new());
+        };
+        if more.strips.len() != style.strips.len() {
+            return Err(CoreError::InvalidParameter {
+                name: "extra variations",
+                value: style.id.clone(),
+                reason: "the regenerated style does not have the database's strips",
+            });
+        }
+        Ok(more.models)
     }
 
     fn collect(seed: u64, n_jobs: usize, results: Vec<Result<Style>>) -> Result<Self> {

@@ -561,6 +561,22 @@ pub fn generate_sized(
     seed: u64,
     n_strips: Option<usize>,
 ) -> Result<Style> {
+    generate_variations(head, spec, seed, n_strips, 0..SCALP_MODELS)
+}
+
+/// Models per scalp style in the database: the base and ten variations.
+pub const SCALP_MODELS: usize = 11;
+
+/// [`generate_sized`] with the models of `variations` (0 is the base; 1–10 those of the
+/// database; every index beyond is a further variation drawn the same way, which training may use
+/// to see more of a style's shapes than the database holds). Roots and strips do not depend on it.
+pub fn generate_variations(
+    head: &Head,
+    spec: &ScalpSpec,
+    seed: u64,
+    n_strips: Option<usize>,
+    variations: std::ops::Range<usize>,
+) -> Result<Style> {
     let r = head.frame().radius;
     let mut spacing = root_spacing(spec.length) * r;
     let mut inner_spacing = 0.17 * r;
@@ -627,9 +643,8 @@ pub fn generate_sized(
             clearance,
         });
     }
-    let n_models = 11;
-    let mut models = Vec::with_capacity(n_models);
-    for j in 0..n_models {
+    let mut models = Vec::with_capacity(variations.len());
+    for j in variations {
         let params = VariationParams::for_variation(j, seed);
         let ties = [1.0f32, -1.0].map(|side| {
             let (dir, lift) = tie_direction(spec, side);
