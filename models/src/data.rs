@@ -31,10 +31,10 @@ pub enum Split {
 pub fn training_pool(db: &Database, head: &Head, extra: usize) -> hairbrush_core::Result<Database> {
     let mut pool = db.clone();
     for (k, style) in pool.styles.iter_mut().enumerate() {
-        let keep = models_of(style, Split::Train);
-        let mut models: Vec<Vec<Axis>> = keep.iter().map(|&m| style.models[m].clone()).collect();
-        models.extend(db.extra_variations(head, k, extra)?);
-        style.models = models;
+        // The training variations are the models before the held-out ones.
+        let n_train = models_of(style, Split::Train).len();
+        style.models.truncate(n_train);
+        style.models.extend(db.extra_variations(head, k, extra)?);
     }
     Ok(pool)
 }

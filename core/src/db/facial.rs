@@ -268,13 +268,10 @@ fn generate_facial(
     })
 }
 
-/// Generates one beard or mustache style.
-pub fn generate_beard(head: &Head, spec: &BeardSpec, seed: u64) -> Result<Style> {
-    generate_beard_variations(head, spec, seed, 0..FACIAL_MODELS)
-}
-
-/// [`generate_beard`] with the models of `variations` (see [`super::scalp::generate_variations`]).
-pub fn generate_beard_variations(
+/// Generates one beard or mustache style;
+/// `variations` are the model indices: `0..FACIAL_MODELS` for the database's style (see
+/// [`super::scalp::generate_variations`]).
+pub fn generate_beard(
     head: &Head,
     spec: &BeardSpec,
     seed: u64,
@@ -322,13 +319,10 @@ pub fn generate_beard_variations(
     )
 }
 
-/// Generates one eyebrow style.
-pub fn generate_eyebrow(head: &Head, spec: &EyebrowSpec, seed: u64) -> Result<Style> {
-    generate_eyebrow_variations(head, spec, seed, 0..FACIAL_MODELS)
-}
-
-/// [`generate_eyebrow`] with the models of `variations` (see [`super::scalp::generate_variations`]).
-pub fn generate_eyebrow_variations(
+/// Generates one eyebrow style;
+/// `variations` are the model indices: `0..FACIAL_MODELS` for the database's style (see
+/// [`super::scalp::generate_variations`]).
+pub fn generate_eyebrow(
     head: &Head,
     spec: &EyebrowSpec,
     seed: u64,

@@ -322,7 +322,7 @@ impl Database {
             return Ok(None);
         } else if k < n_scalp + n_imported + n_beard {
             let b = k - n_scalp - n_imported;
-            facial::generate_beard_variations(
+            facial::generate_beard(
                 head,
                 &beard_specs[b],
                 seed.wrapping_add(2000 + b as u64),
@@ -333,12 +333,7 @@ impl Database {
             let Some(spec) = eyebrow_specs.get(e) else {
                 return Ok(None);
             };
-            facial::generate_eyebrow_variations(
-                head,
-                spec,
-                seed.wrapping_add(3000 + e as u64),
-                variations,
-            )?
+            facial::generate_eyebrow(head, spec, seed.wrapping_add(3000 + e as u64), variations)?
         }))
     }
 
