@@ -191,12 +191,26 @@ fn benches(c: &mut Criterion) {
                 .collect::<Vec<_>>()
         })
     });
-    // The same frames, four strips in lock step (what the suggestion does).
+    // The same frames, four strips in lock step (what the suggestion did before `frames_x4`).
     group.bench_function("frames_lanes", |b| {
         b.iter(|| {
             let mut out = Vec::with_capacity(axes.len());
             for (chunk, infos) in axes.chunks_exact(4).zip(sized.strips.chunks_exact(4)) {
                 let frames = hairbrush_core::strip::bishop_frames_lanes::<4>(
+                    std::array::from_fn(|l| &chunk[l]),
+                    std::array::from_fn(|l| infos[l].root_normal),
+                );
+                out.extend(frames);
+            }
+            out
+        })
+    });
+    // The same frames with the four lanes in vector registers (what the suggestion now does).
+    group.bench_function("frames_x4", |b| {
+        b.iter(|| {
+            let mut out = Vec::with_capacity(axes.len());
+            for (chunk, infos) in axes.chunks_exact(4).zip(sized.strips.chunks_exact(4)) {
+                let frames = hairbrush_core::strip::bishop_frames_x4(
                     std::array::from_fn(|l| &chunk[l]),
                     std::array::from_fn(|l| infos[l].root_normal),
                 );

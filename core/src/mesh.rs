@@ -112,6 +112,14 @@ pub fn mesh_strip(strip: &Strip, n_cross: usize) -> Result<Mesh> {
 
 /// Appends the mesh of one strip to `mesh` (no intermediate allocation).
 pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result<()> {
+    let template = index_template(n_cross)?;
+    mesh_strip_with(strip, &template, mesh);
+    Ok(())
+}
+
+/// The triangle indices of one strip of `n_cross` vertices across, relative to its first vertex:
+/// the same for every strip, so many strips are indexed by adding their base to it.
+fn index_template(n_cross: usize) -> Result<IndexTemplate> {
     if !(2..=64).contains(&n_cross) {
         return Err(CoreError::InvalidParameter {
             name: "n_cross",
@@ -119,6 +127,30 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
             reason: "a strip cross-section needs 2 to 64 vertices",
         });
     }
+    let row = n_cross as u32;
+    let mut indices = Vec::with_capacity((N_SAMPLES - 1) * (n_cross - 1) * 6);
+    for i in 0..(N_SAMPLES as u32 - 1) {
+        for j in 0..row - 1 {
+            let a = i * row + j;
+            let b = a + 1;
+            let c = a + row;
+            let d = c + 1;
+            // Counter-clockwise seen from +n: r runs with j, d with i, and d × r = n.
+            indices.extend_from_slice(&[a, c, b, b, c, d]);
+        }
+    }
+    Ok(IndexTemplate { n_cross, indices })
+}
+
+/// See [`index_template`].
+struct IndexTemplate {
+    n_cross: usize,
+    indices: Vec<u32>,
+}
+
+/// [`mesh_strip_into`] with the index template made.
+fn mesh_strip_with(strip: &Strip, template: &IndexTemplate, mesh: &mut Mesh) {
+    let n_cross = template.n_cross;
     let base = mesh.positions.len() as u32;
     // Per cross vertex j, with u ∈ [-1, 1]: the offset is half_width · (u, c·u²) in (r, n), and the
     // normal d × (r·a + n·b) = a·n − b·r of the derivative (a, b) = half_width · (1, 2c·u), normalised,
@@ -135,57 +167,74 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
             derivative * (1.0 / derivative.length()),
         );
     }
-    // The rows are written into slices of their final length: no capacity test per vertex.
+    let cross = &cross[..n_cross];
+    // The rows are written into flat f32 slices of their final length: no capacity test per
+    // vertex, and the arithmetic per coordinate is spelled out (the same operations, in the same
+    // order, as `p + r·x + n·y` and `n·a − r·b` on the Vec3s, so the same bits).
     let n_vertices = N_SAMPLES * n_cross;
     let start = mesh.positions.len();
     mesh.positions.resize(start + n_vertices, Vec3::ZERO);
     mesh.normals.resize(start + n_vertices, Vec3::ZERO);
     mesh.uvs.resize(start + n_vertices, Vec2::ZERO);
-    let rows = mesh.positions[start..]
-        .chunks_exact_mut(n_cross)
-        .zip(mesh.normals[start..].chunks_exact_mut(n_cross))
-        .zip(mesh.uvs[start..].chunks_exact_mut(n_cross));
+    let positions: &mut [f32] = bytemuck::cast_slice_mut(&mut mesh.positions[start..]);
+    let normals: &mut [f32] = bytemuck::cast_slice_mut(&mut mesh.normals[start..]);
+    let uvs: &mut [f32] = bytemuck::cast_slice_mut(&mut mesh.uvs[start..]);
+    // The usual cross-section sizes get rows of a length known when compiling (unrolled).
+    match n_cross {
+        2 => write_rows(strip, &cross[..2], positions, normals, uvs),
+        3 => write_rows(strip, &cross[..3], positions, normals, uvs),
+        4 => write_rows(strip, &cross[..4], positions, normals, uvs),
+        5 => write_rows(strip, &cross[..5], positions, normals, uvs),
+        _ => write_rows(strip, cross, positions, normals, uvs),
+    }
+    mesh.indices
+        .extend(template.indices.iter().map(|&index| base + index));
+}
+
+/// The vertex rows of one strip: positions, normals and uvs of `cross.len()` vertices across each
+/// sample, into flat slices of exactly that many.
+#[inline(always)]
+fn write_rows(
+    strip: &Strip,
+    cross: &[(f32, Vec2, Vec2)],
+    positions: &mut [f32],
+    normals: &mut [f32],
+    uvs: &mut [f32],
+) {
+    let n_cross = cross.len();
+    let rows = positions
+        .chunks_exact_mut(3 * n_cross)
+        .zip(normals.chunks_exact_mut(3 * n_cross))
+        .zip(uvs.chunks_exact_mut(2 * n_cross));
     for (i, ((positions, normals), uvs)) in rows.enumerate() {
-        let frame = strip.frames[i];
+        let frame = &strip.frames[i];
         let half_width = strip.widths[i] * 0.5;
         let p = strip.points[i];
         let v = i as f32 / (N_SAMPLES - 1) as f32;
-        // A zero width collapses the row onto the axis: its normals are the frame's.
-        let flat = half_width * half_width <= 1e-20;
-        for (((position, normal_out), uv), &(s, profile, normal)) in positions
-            .iter_mut()
-            .zip(normals.iter_mut())
-            .zip(uvs.iter_mut())
-            .zip(&cross[..n_cross])
-        {
-            let offset = profile * half_width;
-            *position = p + frame.r * offset.x + frame.n * offset.y;
-            *normal_out = if flat {
-                frame.n
-            } else {
-                frame.n * normal.x - frame.r * normal.y
-            };
-            *uv = Vec2::new(s, v);
+        let (r, n) = (frame.r, frame.n);
+        for (position, &(_, profile, _)) in positions.chunks_exact_mut(3).zip(cross) {
+            let (x, y) = (profile.x * half_width, profile.y * half_width);
+            position[0] = p.x + r.x * x + n.x * y;
+            position[1] = p.y + r.y * x + n.y * y;
+            position[2] = p.z + r.z * x + n.z * y;
         }
-    }
-    let row = n_cross as u32;
-    let first_index = mesh.indices.len();
-    mesh.indices
-        .resize(first_index + (N_SAMPLES - 1) * (n_cross - 1) * 6, 0);
-    let mut quads = mesh.indices[first_index..].chunks_exact_mut(6);
-    for i in 0..(N_SAMPLES as u32 - 1) {
-        for j in 0..row - 1 {
-            let a = base + i * row + j;
-            let b = a + 1;
-            let c = a + row;
-            let d = c + 1;
-            // Counter-clockwise seen from +n: r runs with j, d with i, and d × r = n.
-            if let Some(quad) = quads.next() {
-                quad.copy_from_slice(&[a, c, b, b, c, d]);
+        // A zero width collapses the row onto the axis: its normals are the frame's.
+        if half_width * half_width <= 1e-20 {
+            for normal in normals.chunks_exact_mut(3) {
+                normal.copy_from_slice(&[n.x, n.y, n.z]);
+            }
+        } else {
+            for (normal, &(_, _, slope)) in normals.chunks_exact_mut(3).zip(cross) {
+                normal[0] = n.x * slope.x - r.x * slope.y;
+                normal[1] = n.y * slope.x - r.y * slope.y;
+                normal[2] = n.z * slope.x - r.z * slope.y;
             }
         }
+        for (uv, &(s, _, _)) in uvs.chunks_exact_mut(2).zip(cross) {
+            uv[0] = s;
+            uv[1] = v;
+        }
     }
-    Ok(())
 }
 
 /// One mesh for many strips, in order.
@@ -193,16 +242,17 @@ pub fn mesh_strips<'a>(
     strips: impl IntoIterator<Item = &'a Strip>,
     n_cross: usize,
 ) -> Result<Mesh> {
+    let template = index_template(n_cross)?;
     let strips: Vec<&Strip> = strips.into_iter().collect();
     let n_vertices = strips.len() * N_SAMPLES * n_cross;
     let mut mesh = Mesh {
         positions: Vec::with_capacity(n_vertices),
         normals: Vec::with_capacity(n_vertices),
         uvs: Vec::with_capacity(n_vertices),
-        indices: Vec::with_capacity(strips.len() * (N_SAMPLES - 1) * n_cross.saturating_sub(1) * 6),
+        indices: Vec::with_capacity(strips.len() * template.indices.len()),
     };
     for strip in strips {
-        mesh_strip_into(strip, n_cross, &mut mesh)?;
+        mesh_strip_with(strip, &template, &mut mesh);
     }
     Ok(mesh)
 }

@@ -6,7 +6,7 @@
 //! double-reflection method of Wang et al. (2008), which needs no trigonometry and so stays bit-exact.
 
 use crate::error::{CoreError, Result};
-use glam::Vec3;
+use glam::{BVec4A, Vec3, Vec4};
 
 /// Samples per strip, as in the paper.
 pub const N_SAMPLES: usize = 30;
@@ -259,6 +259,168 @@ pub fn bishop_frames_lanes<const L: usize>(
     out
 }
 
+/// Three coordinates of four lanes (structure of arrays): each `Vec4` holds one coordinate of four
+/// strips, so one vector operation does what four scalar ones do for [`Vec3`]s.
+#[derive(Clone, Copy)]
+struct Lanes3 {
+    x: Vec4,
+    y: Vec4,
+    z: Vec4,
+}
+
+impl Lanes3 {
+    #[inline(always)]
+    fn gather(v: [Vec3; 4]) -> Self {
+        Self {
+            x: Vec4::new(v[0].x, v[1].x, v[2].x, v[3].x),
+            y: Vec4::new(v[0].y, v[1].y, v[2].y, v[3].y),
+            z: Vec4::new(v[0].z, v[1].z, v[2].z, v[3].z),
+        }
+    }
+
+    #[inline(always)]
+    fn lane(&self, l: usize) -> Vec3 {
+        Vec3::new(self.x[l], self.y[l], self.z[l])
+    }
+
+    #[inline(always)]
+    fn set_lane(&mut self, l: usize, v: Vec3) {
+        self.x[l] = v.x;
+        self.y[l] = v.y;
+        self.z[l] = v.z;
+    }
+
+    /// `(x·x' + y·y') + z·z'`, as [`Vec3::dot`] rounds it.
+    #[inline(always)]
+    fn dot(self, o: Self) -> Vec4 {
+        self.x * o.x + self.y * o.y + self.z * o.z
+    }
+
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        Self {
+            x: self.x - o.x,
+            y: self.y - o.y,
+            z: self.z - o.z,
+        }
+    }
+
+    #[inline(always)]
+    fn scale(self, k: Vec4) -> Self {
+        Self {
+            x: self.x * k,
+            y: self.y * k,
+            z: self.z * k,
+        }
+    }
+
+    /// `self − (v · k) · w`, as `self - v * k * w` rounds it on [`Vec3`]s.
+    #[inline(always)]
+    fn reflect_term(self, v: Self, k: Vec4, w: Vec4) -> Self {
+        self.sub(v.scale(k).scale(w))
+    }
+
+    /// [`Vec3::cross`], with its rounding.
+    #[inline(always)]
+    fn cross(self, o: Self) -> Self {
+        Self {
+            x: self.y * o.z - o.y * self.z,
+            y: self.z * o.x - o.z * self.x,
+            z: self.x * o.y - o.x * self.y,
+        }
+    }
+
+    #[inline(always)]
+    fn select(mask: BVec4A, a: Self, b: Self) -> Self {
+        Self {
+            x: Vec4::select(mask, a.x, b.x),
+            y: Vec4::select(mask, a.y, b.y),
+            z: Vec4::select(mask, a.z, b.z),
+        }
+    }
+}
+
+/// [`bishop_frames_lanes`] of four axes with the transport of every sample done on all four at once
+/// in vector registers (the lanes of [`Lanes3`]): the same operations, in the same order, on each
+/// lane as [`bishop_frames_into`] does, so the same frames bit for bit (the rare re-orthonormalised
+/// frame is computed lane by lane).
+pub fn bishop_frames_x4(axes: [&Axis; 4], normal_hints: [Vec3; 4]) -> [[Frame; N_SAMPLES]; 4] {
+    let mut out = [[Frame::UNIT; N_SAMPLES]; 4];
+    for ((frames, axis), hint) in out.iter_mut().zip(axes).zip(normal_hints) {
+        frames[0] = root_frame(axis, hint);
+    }
+    transport_x4(axes, &mut out);
+    out
+}
+
+/// The transport of [`bishop_frames_x4`] from the root frames already in `out`.
+fn transport_x4(axes: [&Axis; 4], out: &mut [[Frame; N_SAMPLES]; 4]) {
+    let points: [Lanes3; N_SAMPLES] =
+        std::array::from_fn(|i| Lanes3::gather(axes.map(|axis| axis[i])));
+    let mut d = Lanes3::gather(std::array::from_fn(|l| out[l][0].d));
+    let mut n = Lanes3::gather(std::array::from_fn(|l| out[l][0].n));
+    let tiny = Vec4::splat(1e-20);
+    let two = Vec4::splat(2.0);
+    for i in 1..N_SAMPLES {
+        // First reflection, across the plane bisecting the two samples.
+        let v1 = points[i].sub(points[i - 1]);
+        let c1 = v1.dot(v1);
+        let k1 = two / c1;
+        let moved = c1.cmpgt(tiny);
+        let n_l = Lanes3::select(moved, n.reflect_term(v1, k1, v1.dot(n)), n);
+        let t_l = Lanes3::select(moved, d.reflect_term(v1, k1, v1.dot(d)), d);
+        // The tangent (`tangent_at`): normalised, or +y where it has no direction.
+        let chord = points[(i + 1).min(N_SAMPLES - 1)].sub(points[i - 1]);
+        let rcp = Vec4::ONE / chord.dot(chord).sqrt();
+        let normalised = rcp.is_finite_mask() & rcp.cmpgt(Vec4::ZERO);
+        let t = Lanes3::select(
+            normalised,
+            chord.scale(rcp),
+            Lanes3 {
+                x: Vec4::ZERO,
+                y: Vec4::ZERO,
+                z: Vec4::ZERO,
+            },
+        );
+        let zero = t.x.cmpeq(Vec4::ZERO) & t.y.cmpeq(Vec4::ZERO) & t.z.cmpeq(Vec4::ZERO);
+        let ti = Lanes3 {
+            x: Vec4::select(zero, Vec4::ZERO, t.x),
+            y: Vec4::select(zero, Vec4::ONE, t.y),
+            z: Vec4::select(zero, Vec4::ZERO, t.z),
+        };
+        // Second reflection, taking the reflected tangent onto the tangent.
+        let v2 = ti.sub(t_l);
+        let c2 = v2.dot(v2);
+        let mut ni = Lanes3::select(
+            c2.cmpgt(tiny),
+            n_l.reflect_term(v2, two / c2, v2.dot(n_l)),
+            n_l,
+        );
+        // `max(|n·t|, |n·n − 1|) > 1e-5` per lane, NaNs included: `f32::max` ignores a NaN, and a
+        // NaN fails the comparison, so it is the either-or of the two comparisons.
+        let limit = Vec4::splat(1e-5);
+        let drifted = ni.dot(ti).abs().cmpgt(limit) | (ni.dot(ni) - Vec4::ONE).abs().cmpgt(limit);
+        let drifted = drifted.bitmask();
+        let r = ni.cross(ti);
+        for (l, frames) in out.iter_mut().enumerate() {
+            let (tl, nl) = (ti.lane(l), ni.lane(l));
+            frames[i] = if drifted & (1 << l) != 0 {
+                let frame = orthonormal_frame(tl, nl);
+                ni.set_lane(l, frame.n);
+                frame
+            } else {
+                Frame {
+                    d: tl,
+                    r: r.lane(l),
+                    n: nl,
+                }
+            };
+        }
+        d = ti;
+        n = ni;
+    }
+}
+
 /// Unit tangent at sample `i` (central differences inside, one-sided at the ends; +y where two
 /// samples coincide).
 #[inline(always)]
@@ -396,7 +558,7 @@ mod tests {
     use crate::rng::SplitMix64;
 
     #[test]
-    fn lanes_give_the_frames_of_each_axis_bit_for_bit() {
+    fn lanes_and_vector_lanes_give_the_frames_of_each_axis_bit_for_bit() {
         let mut axes: Vec<Axis> = (0..9)
             .map(|seed| resample_axis(&wiggly(60, seed)).expect("valid"))
             .collect();
@@ -409,13 +571,26 @@ mod tests {
         axes.push(std::array::from_fn(|i| {
             Vec3::new(0.0, -(15.0 - (i as f32 - 15.0).abs()) * 0.1, 0.0)
         }));
+        // Every sample at one point (no tangent anywhere: +y), an axis far from the origin whose
+        // rounding makes frames drift (re-orthonormalised), and more ordinary ones.
+        axes.push([Vec3::new(0.2, 0.3, 0.4); N_SAMPLES]);
+        axes.push(std::array::from_fn(|i| {
+            Vec3::new(
+                9000.0,
+                9000.0 + libm::sinf(i as f32) * 0.01,
+                i as f32 * 0.003,
+            )
+        }));
+        axes.extend((9..27).map(|seed| resample_axis(&wiggly(40, seed)).expect("valid")));
         let hints = [Vec3::Z, Vec3::X, Vec3::new(0.3, 0.4, -0.5), Vec3::Y];
         for chunk in axes.chunks_exact(4) {
-            let lanes = bishop_frames_lanes::<4>(std::array::from_fn(|l| &chunk[l]), hints);
-            for ((axis, hint), frames) in chunk.iter().zip(hints).zip(&lanes) {
+            let refs = std::array::from_fn(|l| &chunk[l]);
+            let lanes = bishop_frames_lanes::<4>(refs, hints);
+            let simd = bishop_frames_x4(refs, hints);
+            for (((axis, hint), frames), simd) in chunk.iter().zip(hints).zip(&lanes).zip(&simd) {
                 let mut scalar = [Frame::UNIT; N_SAMPLES];
                 bishop_frames_into(axis, hint, &mut scalar);
-                for (a, b) in frames.iter().zip(&scalar) {
+                for (a, b) in frames.iter().chain(simd).zip(scalar.iter().cycle()) {
                     for (u, v) in [(a.d, b.d), (a.r, b.r), (a.n, b.n)] {
                         assert_eq!(
                             u.to_array().map(f32::to_bits),
@@ -425,6 +600,44 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn vector_lanes_re_orthonormalise_drifted_frames_as_the_scalar_transport_does() {
+        // Root frames a little off unit length drift past the tolerance at once: the lanes that do
+        // are re-orthonormalised one by one, the others go on in the vector registers.
+        let axes: Vec<Axis> = (30..34)
+            .map(|seed| resample_axis(&wiggly(50, seed)).expect("valid"))
+            .collect();
+        let refs: [&Axis; 4] = std::array::from_fn(|l| &axes[l]);
+        let mut out = [[Frame::UNIT; N_SAMPLES]; 4];
+        for (l, frames) in out.iter_mut().enumerate() {
+            let root = root_frame(refs[l], Vec3::Z);
+            let scale = [1.0, 1.001, 1.0, 0.9][l];
+            frames[0] = Frame {
+                n: root.n * scale,
+                ..root
+            };
+        }
+        let roots = out.map(|frames| frames[0]);
+        transport_x4(refs, &mut out);
+        for ((axis, root), frames) in refs.iter().zip(roots).zip(&out) {
+            let mut scalar = [root; N_SAMPLES];
+            for i in 1..N_SAMPLES {
+                scalar[i] = transport(scalar[i - 1], &axis[..], i);
+            }
+            for (a, b) in frames.iter().zip(&scalar) {
+                for (u, v) in [(a.d, b.d), (a.r, b.r), (a.n, b.n)] {
+                    assert_eq!(
+                        u.to_array().map(f32::to_bits),
+                        v.to_array().map(f32::to_bits)
+                    );
+                }
+            }
+        }
+        // The drifted lanes were renormalised; the others stayed exact unit frames.
+        assert!((out[1][1].n.length() - 1.0).abs() < 1e-6);
+        assert!((out[3][1].n.length() - 1.0).abs() < 1e-6);
     }
 
     /// A smooth curve sampled at `n` points with very uneven speed.

@@ -82,14 +82,16 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
         }
     }
     // `root + (mix − mean) t + (mean − root) s` per coordinate, on flat views as well (`out`
-    // starts as the root repeated, which is also the root sample's final value).
+    // starts as the root repeated). The root sample is computed with the others (one loop over
+    // the whole array vectorises) and then set back to the root, its value by construction.
     let mut out = [root; N_SAMPLES];
     let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut out);
     let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
-    for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean).skip(3) {
+    for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean) {
         let r = *o;
         *o = r + (m - mu) * c.t + (mu - r) * c.s;
     }
+    out[0] = root;
     out
 }
 

@@ -20,20 +20,20 @@ use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, mesh_strips};
-use crate::strip::{Axis, N_SAMPLES, Strip, axis_length, bishop_frames_lanes};
+use crate::strip::{Axis, N_SAMPLES, Strip, axis_length, bishop_frames_x4};
 pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_styles};
 pub use fit::{Coefficients, FitConfig};
 use glam::Vec3;
 pub use index::DbIndex;
 
-/// Strips framed together (see [`crate::strip::bishop_frames_lanes`]).
+/// Strips framed together (see [`crate::strip::bishop_frames_x4`]).
 const FRAME_LANES: usize = 4;
 
 /// Frames a batch of axes of `style` together and appends their strips: the same strips as
 /// [`Strip::from_axis`] of each, in order.
 fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], style: &Style) {
     let infos = batch.map(|(_, j)| &style.strips[j]);
-    let frames = bishop_frames_lanes(
+    let frames = bishop_frames_x4(
         std::array::from_fn(|l| &batch[l].0),
         infos.map(|info| info.root_normal),
     );
@@ -428,7 +428,7 @@ impl<'a> Engine<'a> {
                     continue;
                 }
             }
-            // Frames four strips at a time (see `bishop_frames_lanes`).
+            // Frames four strips at a time (see `bishop_frames_x4`).
             pending.push((axis, j));
             if let Ok(batch) = <&[(Axis, usize); FRAME_LANES]>::try_from(pending.as_slice()) {
                 push_framed(&mut strips, batch, style);

@@ -1,0 +1,78 @@
+//! A fixed suggestion workload for instruction-count profiling (`valgrind --tool=callgrind`), which
+//! repeats on any host where wall-clock timings do not: the fitting of one 2,000-strip style (the
+//! `bench suggest` style) to 6 guides, then its meshes, `RUNS` times (default 5), with or without
+//! accepted hair. Prints the mesh digest so that a change can be checked to keep the output.
+//!
+//! `cargo run --release -p hairbrush-core --example profile_suggest -- [RUNS] [none|half] [STRIPS]`
+
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+use hairbrush_core::head::Head;
+use hairbrush_core::strip::Strip;
+use hairbrush_core::suggest::{Engine, SuggestConfig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let runs: usize = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let with_accepted = args.get(2).is_some_and(|s| s == "half");
+    let n_strips: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(2000);
+    let head = Head::hm08()?;
+    let spec = scalp::specs()
+        .into_iter()
+        .find(|s| s.id == "medium-left")
+        .ok_or("no medium-left spec")?;
+    let mut style = scalp::generate_sized(&head, &spec, 77, Some(n_strips))?;
+    style.clusters = cluster::representative_clusters(&style);
+    let mut styles = vec![style];
+    if with_accepted {
+        let other = scalp::specs()
+            .into_iter()
+            .find(|s| s.id == "short-right")
+            .ok_or("no short-right spec")?;
+        styles.push(scalp::generate(&head, &other, DEFAULT_SEED)?);
+    }
+    let db = Database {
+        seed: DEFAULT_SEED,
+        generator_version: 0,
+        styles,
+    };
+    let accepted: Vec<Strip> = if with_accepted {
+        db.styles[1]
+            .strips(&head, 0, Curl::Straight)?
+            .into_iter()
+            .step_by(2)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let style = &db.styles[0];
+    let outer: Vec<usize> = (0..style.n_strips())
+        .filter(|&i| style.strips[i].layer == Layer::Outer)
+        .collect();
+    let guides: Vec<Strip> = (0..6)
+        .map(|g| {
+            let i = outer[g * outer.len() / 6];
+            Strip::from_axis(
+                style.models[3][i],
+                style.strips[i].style,
+                style.strips[i].root_normal,
+            )
+        })
+        .collect();
+    let engine = Engine::new(&head, &db, SuggestConfig::default());
+    let mut last = None;
+    for _ in 0..runs {
+        let t0 = std::time::Instant::now();
+        let s = engine.fit_style(0, &guides, &accepted)?;
+        let t1 = t0.elapsed();
+        let mesh = s.mesh(engine.config.n_cross)?;
+        let t2 = t0.elapsed();
+        last = Some(mesh);
+        if std::env::var_os("PROFILE_SUGGEST_TIMES").is_some() {
+            eprintln!("fit_style {t1:?}, with meshes {t2:?}");
+        }
+    }
+    if let Some(mesh) = last {
+        println!("{}", mesh.digest_hex());
+    }
+    Ok(())
+}
