@@ -1,7 +1,8 @@
 //! A fixed suggestion workload for instruction-count profiling (`valgrind --tool=callgrind`), which
 //! repeats on any host where wall-clock timings do not: the fitting of one 2,000-strip style (the
 //! `bench suggest` style) to 6 guides, then its meshes, `RUNS` times (default 5), with or without
-//! accepted hair. Prints the mesh digest so that a change can be checked to keep the output.
+//! accepted hair. Prints the mesh digest so that a change can be checked to keep the output, and
+//! with `PROFILE_SUGGEST_TIMES=1` the runs' wall-clock p50 / p99 on stderr.
 //!
 //! `cargo run --release -p hairbrush-core --example profile_suggest -- [RUNS] [none|half] [STRIPS]`
 
@@ -60,16 +61,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     let engine = Engine::new(&head, &db, SuggestConfig::default());
     let mut last = None;
+    let mut times = Vec::with_capacity(runs);
     for _ in 0..runs {
         let t0 = std::time::Instant::now();
         let s = engine.fit_style(0, &guides, &accepted)?;
-        let t1 = t0.elapsed();
         let mesh = s.mesh(engine.config.n_cross)?;
-        let t2 = t0.elapsed();
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
         last = Some(mesh);
-        if std::env::var_os("PROFILE_SUGGEST_TIMES").is_some() {
-            eprintln!("fit_style {t1:?}, with meshes {t2:?}");
-        }
+    }
+    // With PROFILE_SUGGEST_TIMES set, the wall-clock spread of the runs after the first (which
+    // fills the style's caches), on stderr.
+    if std::env::var_os("PROFILE_SUGGEST_TIMES").is_some() && times.len() > 1 {
+        let mut t = times[1..].to_vec();
+        t.sort_by(f64::total_cmp);
+        let pick = |q: f64| t[((t.len() - 1) as f64 * q).round() as usize];
+        eprintln!(
+            "{{\"n\": {}, \"p50_us\": {:.0}, \"p99_us\": {:.0}, \"min_us\": {:.0}}}",
+            t.len(),
+            pick(0.5),
+            pick(0.99),
+            t[0]
+        );
     }
     if let Some(mesh) = last {
         println!("{}", mesh.digest_hex());
