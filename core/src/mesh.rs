@@ -6,7 +6,7 @@
 
 use crate::error::{CoreError, Result};
 use crate::strip::{N_SAMPLES, Strip};
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec3A};
 use sha2::{Digest, Sha256};
 
 /// An indexed triangle mesh with per-vertex normals and texture coordinates.
@@ -209,25 +209,26 @@ fn write_rows(
     for (i, ((positions, normals), uvs)) in rows.enumerate() {
         let frame = &strip.frames[i];
         let half_width = strip.widths[i] * 0.5;
-        let p = strip.points[i];
         let v = i as f32 / (N_SAMPLES - 1) as f32;
-        let (r, n) = (frame.r, frame.n);
+        // In 4-lane registers (`Vec3A`): one vector operation per term instead of three, each lane
+        // rounded as the scalar operation would be.
+        let (p, r, n) = (
+            Vec3A::from(strip.points[i]),
+            Vec3A::from(frame.r),
+            Vec3A::from(frame.n),
+        );
         for (position, &(_, profile, _)) in positions.chunks_exact_mut(3).zip(cross) {
             let (x, y) = (profile.x * half_width, profile.y * half_width);
-            position[0] = p.x + r.x * x + n.x * y;
-            position[1] = p.y + r.y * x + n.y * y;
-            position[2] = p.z + r.z * x + n.z * y;
+            position.copy_from_slice(&(p + r * x + n * y).to_array());
         }
         // A zero width collapses the row onto the axis: its normals are the frame's.
         if half_width * half_width <= 1e-20 {
             for normal in normals.chunks_exact_mut(3) {
-                normal.copy_from_slice(&[n.x, n.y, n.z]);
+                normal.copy_from_slice(&n.to_array());
             }
         } else {
             for (normal, &(_, _, slope)) in normals.chunks_exact_mut(3).zip(cross) {
-                normal[0] = n.x * slope.x - r.x * slope.y;
-                normal[1] = n.y * slope.x - r.y * slope.y;
-                normal[2] = n.z * slope.x - r.z * slope.y;
+                normal.copy_from_slice(&(n * slope.x - r * slope.y).to_array());
             }
         }
         for (uv, &(s, _, _)) in uvs.chunks_exact_mut(2).zip(cross) {

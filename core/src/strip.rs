@@ -279,11 +279,6 @@ impl Lanes3 {
     }
 
     #[inline(always)]
-    fn lane(&self, l: usize) -> Vec3 {
-        Vec3::new(self.x[l], self.y[l], self.z[l])
-    }
-
-    #[inline(always)]
     fn set_lane(&mut self, l: usize, v: Vec3) {
         self.x[l] = v.x;
         self.y[l] = v.y;
@@ -402,19 +397,24 @@ fn transport_x4(axes: [&Axis; 4], out: &mut [[Frame; N_SAMPLES]; 4]) {
         let drifted = ni.dot(ti).abs().cmpgt(limit) | (ni.dot(ni) - Vec4::ONE).abs().cmpgt(limit);
         let drifted = drifted.bitmask();
         let r = ni.cross(ti);
+        // The lanes back to one frame per strip, through arrays (plain stores and loads).
+        let [td, rd, nd] = [ti, r, ni].map(|v| [v.x.to_array(), v.y.to_array(), v.z.to_array()]);
+        let lane = |c: &[[f32; 4]; 3], l: usize| Vec3::new(c[0][l], c[1][l], c[2][l]);
         for (l, frames) in out.iter_mut().enumerate() {
-            let (tl, nl) = (ti.lane(l), ni.lane(l));
-            frames[i] = if drifted & (1 << l) != 0 {
-                let frame = orthonormal_frame(tl, nl);
-                ni.set_lane(l, frame.n);
-                frame
-            } else {
-                Frame {
-                    d: tl,
-                    r: r.lane(l),
-                    n: nl,
-                }
+            frames[i] = Frame {
+                d: lane(&td, l),
+                r: lane(&rd, l),
+                n: lane(&nd, l),
             };
+        }
+        if drifted != 0 {
+            for (l, frames) in out.iter_mut().enumerate() {
+                if drifted & (1 << l) != 0 {
+                    let frame = orthonormal_frame(frames[i].d, frames[i].n);
+                    ni.set_lane(l, frame.n);
+                    frames[i] = frame;
+                }
+            }
         }
         d = ti;
         n = ni;
