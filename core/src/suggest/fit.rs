@@ -154,27 +154,53 @@ impl Problem {
     }
 
     fn unpack(&self, x: &[f64]) -> (f64, Vec<f64>, f64) {
+        let mut alpha = vec![0.0; self.g.len()];
+        let (t, s) = self.unpack_into(x, &mut alpha);
+        (t, alpha, s)
+    }
+
+    /// `(t, s)`, with the blend weights α (the softmax of the middle parameters) written to `alpha`.
+    fn unpack_into(&self, x: &[f64], alpha: &mut [f64]) -> (f64, f64) {
         let m = self.g.len();
         let t = bounded(x[0], T_RANGE).0;
         let s = bounded(x[m + 1], S_RANGE).0;
         let beta = &x[1..=m];
         let max = beta.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let e: Vec<f64> = beta.iter().map(|b| (b - max).exp()).collect();
-        let sum: f64 = e.iter().sum();
-        (t, e.into_iter().map(|v| v / sum).collect(), s)
+        for (a, b) in alpha.iter_mut().zip(beta) {
+            *a = (b - max).exp();
+        }
+        let sum: f64 = alpha.iter().sum();
+        for a in alpha.iter_mut() {
+            *a /= sum;
+        }
+        (t, s)
     }
 
-    /// `(αᵀg, αᵀh, Gα, αᵀGα)`.
-    fn terms(&self, alpha: &[f64]) -> (f64, f64, Vec<f64>, f64) {
+    /// `(αᵀg, αᵀh, αᵀGα)`, with `Gα` written to `g_alpha`.
+    fn terms(&self, alpha: &[f64], g_alpha: &mut [f64]) -> (f64, f64, f64) {
         let ag: f64 = alpha.iter().zip(&self.g).map(|(a, b)| a * b).sum();
         let ah: f64 = alpha.iter().zip(&self.h).map(|(a, b)| a * b).sum();
-        let g_alpha: Vec<f64> = self
-            .gram
-            .iter()
-            .map(|row| row.iter().zip(alpha).map(|(a, b)| a * b).sum())
-            .collect();
-        let aga: f64 = alpha.iter().zip(&g_alpha).map(|(a, b)| a * b).sum();
-        (ag, ah, g_alpha, aga)
+        for (out, row) in g_alpha.iter_mut().zip(&self.gram) {
+            *out = row.iter().zip(alpha).map(|(a, b)| a * b).sum();
+        }
+        let aga: f64 = alpha.iter().zip(g_alpha.iter()).map(|(a, b)| a * b).sum();
+        (ag, ah, aga)
+    }
+}
+
+/// Runs `f` on three zeroed scratch slices of `m` values: on the stack for the usual model counts
+/// (the solver evaluates the objective hundreds of times per fit), on the heap beyond.
+fn with_scratch<R>(m: usize, f: impl FnOnce(&mut [f64], &mut [f64], &mut [f64]) -> R) -> R {
+    const STACK: usize = 32;
+    if m <= STACK {
+        let mut buf = [[0.0f64; STACK]; 3];
+        let [a, b, c] = &mut buf;
+        f(&mut a[..m], &mut b[..m], &mut c[..m])
+    } else {
+        let mut buf = vec![0.0f64; 3 * m];
+        let (a, rest) = buf.split_at_mut(m);
+        let (b, c) = rest.split_at_mut(m);
+        f(a, b, c)
     }
 }
 
@@ -182,12 +208,14 @@ impl CostFunction for Problem {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
-        let (t, alpha, s) = self.unpack(x);
-        let (ag, ah, _, aga) = self.terms(&alpha);
-        let f = self.c0 - 2.0 * t * ag - 2.0 * s * self.p
-            + t * t * aga
-            + 2.0 * t * s * ah
-            + s * s * self.q;
+        let f = with_scratch(self.g.len(), |alpha, g_alpha, _| {
+            let (t, s) = self.unpack_into(x, alpha);
+            let (ag, ah, aga) = self.terms(alpha, g_alpha);
+            self.c0 - 2.0 * t * ag - 2.0 * s * self.p
+                + t * t * aga
+                + 2.0 * t * s * ah
+                + s * s * self.q
+        });
         // Rounding can take a perfect fit a hair below zero.
         Ok(f.max(0.0))
     }
@@ -198,20 +226,22 @@ impl Gradient for Problem {
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, ArgminError> {
         let m = self.g.len();
-        let (t, alpha, s) = self.unpack(x);
-        let (ag, ah, g_alpha, aga) = self.terms(&alpha);
-        let df_dt = -2.0 * ag + 2.0 * t * aga + 2.0 * s * ah;
-        let df_ds = -2.0 * self.p + 2.0 * t * ah + 2.0 * s * self.q;
-        let df_dalpha: Vec<f64> = (0..m)
-            .map(|k| -2.0 * t * self.g[k] + 2.0 * t * t * g_alpha[k] + 2.0 * t * s * self.h[k])
-            .collect();
-        let weighted: f64 = df_dalpha.iter().zip(&alpha).map(|(g, w)| g * w).sum();
         let mut grad = vec![0.0; m + 2];
-        grad[0] = df_dt * bounded(x[0], T_RANGE).1;
-        for j in 0..m {
-            grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
-        }
-        grad[m + 1] = df_ds * bounded(x[m + 1], S_RANGE).1;
+        with_scratch(m, |alpha, g_alpha, df_dalpha| {
+            let (t, s) = self.unpack_into(x, alpha);
+            let (ag, ah, aga) = self.terms(alpha, g_alpha);
+            let df_dt = -2.0 * ag + 2.0 * t * aga + 2.0 * s * ah;
+            let df_ds = -2.0 * self.p + 2.0 * t * ah + 2.0 * s * self.q;
+            for (k, out) in df_dalpha.iter_mut().enumerate() {
+                *out = -2.0 * t * self.g[k] + 2.0 * t * t * g_alpha[k] + 2.0 * t * s * self.h[k];
+            }
+            let weighted: f64 = df_dalpha.iter().zip(alpha.iter()).map(|(g, w)| g * w).sum();
+            grad[0] = df_dt * bounded(x[0], T_RANGE).1;
+            for j in 0..m {
+                grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
+            }
+            grad[m + 1] = df_ds * bounded(x[m + 1], S_RANGE).1;
+        });
         Ok(grad)
     }
 }
