@@ -622,9 +622,7 @@ impl Head {
             let block = &mut axis[start..(start + BLOCK).min(n)];
             start += block.len();
             let mut bounds = [0.0f32; BLOCK];
-            for (bound, p) in bounds.iter_mut().zip(block.iter()) {
-                *bound = self.level_set.lower_bound(*p);
-            }
+            self.level_set.lower_bounds(block, &mut bounds);
             for (p, &bound) in block.iter_mut().zip(&bounds) {
                 if (*p - anchor).length_squared() <= clear_radius_squared {
                     continue;

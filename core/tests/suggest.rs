@@ -469,3 +469,44 @@ fn issue_unbounded_blend_scale_made_loops() {
         "a suggested strip is {worst:.2} times longer than its longest model"
     );
 }
+
+#[test]
+fn vector_lower_bounds_of_the_level_set_equal_the_scalar_ones() {
+    // The collision walk reads its samples' lower bounds four at a time (`lower_bounds`): bit for
+    // bit what `lower_bound` gives one by one, inside and outside the grid, under the neck cut,
+    // for non-finite points, and for every tail length.
+    let level_set = common::head().level_set();
+    let lo = level_set.origin();
+    let hi = lo + level_set.cell() * Vec3::from(level_set.dims().map(|d| (d - 1) as f32));
+    let mut rng = SplitMix64::new(41);
+    let mut points: Vec<Vec3> = (0..4000)
+        .map(|_| {
+            let u = Vec3::new(
+                rng.range(-0.3, 1.3),
+                rng.range(-0.3, 1.3),
+                rng.range(-0.3, 1.3),
+            );
+            lo + (hi - lo) * u
+        })
+        .collect();
+    points.extend([
+        Vec3::new(f32::NAN, lo.y + 1.0, lo.z),
+        Vec3::splat(f32::INFINITY),
+        Vec3::splat(f32::NEG_INFINITY),
+        Vec3::new(1e30, -1e30, 0.0),
+        lo,
+        hi,
+    ]);
+    for tail in 0..=13 {
+        let pts = &points[..points.len() - tail];
+        let mut bounds = vec![0.0f32; pts.len()];
+        level_set.lower_bounds(pts, &mut bounds);
+        for (p, b) in pts.iter().zip(&bounds) {
+            assert_eq!(
+                b.to_bits(),
+                level_set.lower_bound(*p).to_bits(),
+                "lower bound at {p}"
+            );
+        }
+    }
+}
