@@ -548,6 +548,14 @@ async fn demo_live(
     let server = tokio::spawn(async move { relay.serve(listener).await });
     let t0 = Instant::now();
     let (settle, timeout) = (Duration::from_millis(300), Duration::from_secs(60));
+    // Every step of the script makes one op: the editors wait for all of them before the quiet
+    // period (a slow peer can pause longer than any settle time).
+    let expected = load_session(store, &id, system_actor())
+        .await?
+        .doc
+        .ops()
+        .len()
+        + script.ops.len();
     let (a, b) = tokio::join!(
         play_part(
             world,
@@ -557,6 +565,7 @@ async fn demo_live(
             Some((script, "ana")),
             network,
             settle,
+            expected,
             timeout,
             None
         ),
@@ -568,13 +577,14 @@ async fn demo_live(
             Some((script, "bo")),
             network,
             settle,
+            expected,
             timeout,
             None
         ),
     );
     let (a, b) = (a?, b?);
     let v = play_part(
-        world, &url, &sup, None, None, network, settle, timeout, None,
+        world, &url, &sup, None, None, network, settle, expected, timeout, None,
     )
     .await?;
     let live_s = t0.elapsed().as_secs_f64();

@@ -91,6 +91,10 @@ pub struct ClientArgs {
     /// Wait until the session was quiet this many ms before reporting.
     #[arg(long, default_value_t = 1000)]
     pub settle: u64,
+    /// First wait until the replica holds at least this many ops (for a session whose final size
+    /// is known, as in tests: a quiet period alone cannot tell a finished peer from a slow one).
+    #[arg(long, default_value_t = 0)]
+    pub min_ops: usize,
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 120)]
     pub timeout: u64,
@@ -278,6 +282,7 @@ pub fn client(args: &ClientArgs) -> Result<()> {
         part,
         classifier.as_ref(),
         Duration::from_millis(args.settle),
+        args.min_ops,
         Duration::from_secs(args.timeout),
         args.save.as_deref(),
     ))?;
@@ -290,7 +295,8 @@ pub fn client(args: &ClientArgs) -> Result<()> {
 }
 
 /// One replica's part of a session: connect, catch up, play `part` (a script and the user whose
-/// steps to play) if given, wait until the session was quiet for `settle`, fold. Returns the
+/// steps to play) if given, wait until the replica holds `min_ops` ops and the session was quiet
+/// for `settle`, fold. Returns the
 /// `client` command's summary (`n_ops`, `mesh_hash`, `played`, `n_strips`, `role`, `reconnects`).
 #[allow(clippy::too_many_arguments)]
 pub async fn play_part(
@@ -301,6 +307,7 @@ pub async fn play_part(
     part: Option<(&Script, &str)>,
     classifier: &dyn hairbrush_core::suggest::StyleClassifier,
     settle: Duration,
+    min_ops: usize,
     timeout: Duration,
     save: Option<&std::path::Path>,
 ) -> Result<serde_json::Value> {
@@ -336,6 +343,19 @@ pub async fn play_part(
                 .map_err(|e| anyhow::anyhow!("script step {i}: {e}"))?;
             played += 1;
         }
+    }
+    let waiting = Instant::now();
+    loop {
+        let held = client.state().doc.ops().len();
+        if held >= min_ops {
+            break;
+        }
+        if waiting.elapsed() > timeout {
+            bail!(
+                "the replica holds {held} ops after {timeout:?}, fewer than the {min_ops} expected"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     client
         .wait_quiet(settle, timeout)

@@ -76,8 +76,20 @@ fn editors_and_a_viewer_converge_with_the_replay_and_refusals_are_clear() {
     let play = |tok: &str, user: &str| {
         bin()
             .args([
-                "client", "--url", &url, "--token", tok, "--user", user, "--script", DEMO,
-                "--settle", "500", "--json",
+                "client",
+                "--url",
+                &url,
+                "--token",
+                tok,
+                "--user",
+                user,
+                "--script",
+                DEMO,
+                "--settle",
+                "500",
+                "--min-ops",
+                "18",
+                "--json",
             ])
             .output()
             .expect("client runs")
