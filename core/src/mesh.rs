@@ -169,8 +169,7 @@ fn mesh_strip_with(strip: &Strip, template: &IndexTemplate, mesh: &mut Mesh) {
     }
     let cross = &cross[..n_cross];
     // The rows are written into flat f32 slices of their final length: no capacity test per
-    // vertex, and the arithmetic per coordinate is spelled out (the same operations, in the same
-    // order, as `p + r·x + n·y` and `n·a − r·b` on the Vec3s, so the same bits).
+    // vertex (see `write_rows` for the arithmetic).
     let n_vertices = N_SAMPLES * n_cross;
     let start = mesh.positions.len();
     mesh.positions.resize(start + n_vertices, Vec3::ZERO);

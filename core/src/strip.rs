@@ -242,7 +242,8 @@ pub fn bishop_frames_into(points: &[Vec3], normal_hint: Vec3, frames: &mut [Fram
 /// [`bishop_frames`] of `L` axes at once, in lock step: each sample's frame depends on the one
 /// before it, so one strip's transport is a chain of dependent operations; interleaving independent
 /// strips lets the processor overlap their chains. Every lane computes exactly what
-/// [`bishop_frames_into`] computes for it, bit for bit.
+/// [`bishop_frames_into`] computes for it, bit for bit. The suggestion now uses
+/// [`bishop_frames_x4`]; this portable form stays as the reference it is benchmarked against.
 pub fn bishop_frames_lanes<const L: usize>(
     axes: [&Axis; L],
     normal_hints: [Vec3; L],
@@ -269,6 +270,12 @@ struct Lanes3 {
 }
 
 impl Lanes3 {
+    const ZERO: Self = Self {
+        x: Vec4::ZERO,
+        y: Vec4::ZERO,
+        z: Vec4::ZERO,
+    };
+
     #[inline(always)]
     fn gather(v: [Vec3; 4]) -> Self {
         Self {
@@ -368,15 +375,7 @@ fn transport_x4(axes: [&Axis; 4], out: &mut [[Frame; N_SAMPLES]; 4]) {
         let chord = points[(i + 1).min(N_SAMPLES - 1)].sub(points[i - 1]);
         let rcp = Vec4::ONE / chord.dot(chord).sqrt();
         let normalised = rcp.is_finite_mask() & rcp.cmpgt(Vec4::ZERO);
-        let t = Lanes3::select(
-            normalised,
-            chord.scale(rcp),
-            Lanes3 {
-                x: Vec4::ZERO,
-                y: Vec4::ZERO,
-                z: Vec4::ZERO,
-            },
-        );
+        let t = Lanes3::select(normalised, chord.scale(rcp), Lanes3::ZERO);
         let zero = t.x.cmpeq(Vec4::ZERO) & t.y.cmpeq(Vec4::ZERO) & t.z.cmpeq(Vec4::ZERO);
         let ti = Lanes3 {
             x: Vec4::select(zero, Vec4::ZERO, t.x),
