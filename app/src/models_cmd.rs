@@ -34,6 +34,10 @@ pub struct TrainArgs {
     /// (never the held-out ones); 0 trains on the database alone.
     #[arg(long, default_value_t = TrainConfig::default().extra_variations)]
     pub extra_variations: usize,
+    /// Variance floor of the input whitening during training (radius-normalised coordinates,
+    /// squared; folded into the first layer at the end); 0 trains on plain inputs.
+    #[arg(long, default_value_t = TrainConfig::default().whiten_floor.unwrap_or(0.0))]
+    pub whiten_floor: f64,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -85,6 +89,9 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if args.extra_variations > 200 {
         bail!("--extra-variations must be 0..=200");
     }
+    if !(0.0..=1.0).contains(&args.whiten_floor) {
+        bail!("--whiten-floor must be 0..=1 (0: no whitening)");
+    }
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -94,6 +101,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         seed: args.seed,
         epochs: args.epochs,
         extra_variations: args.extra_variations,
+        whiten_floor: (args.whiten_floor > 0.0).then_some(args.whiten_floor),
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -135,7 +143,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     let bytes = std::fs::read(&args.out)?;
     let hash = sha256_hex(&bytes);
-    let net = PairNet::from_model(model, config.clone(), world.head.frame(), hash.clone());
+    let net = PairNet::from_model(model, config.clone(), world.head.frame(), hash.clone())?;
     let check = held_out(&world.db, &world.head, CHECK_PER_COUNT, CHECK_SEED);
     let report = evaluate(&net, &world.db, &check, true)?;
     let meta = WeightsMeta {
@@ -150,6 +158,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         steps: settings.epochs * settings.steps_per_epoch,
         batch: settings.batch,
         extra_variations: settings.extra_variations,
+        whiten_floor: settings.whiten_floor,
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,

@@ -4,7 +4,7 @@
 
 use crate::error::{ModelError, Result};
 use crate::features::{StripInput, canonical_order, normalise};
-use crate::net::{Config, Model, PAIR_INPUT};
+use crate::net::{Config, Model, PAIR_INPUT, Prepared};
 use candle_core::{D, DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use hairbrush_core::head::HeadFrame;
@@ -23,7 +23,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// The strip-pair network, ready for inference.
 #[derive(Debug, Clone)]
 pub struct PairNet {
-    model: Model,
+    prepared: Prepared,
     config: Config,
     frame: HeadFrame,
     weights_sha256: String,
@@ -46,7 +46,7 @@ impl PairNet {
             ))
         })?;
         Ok(Self {
-            model,
+            prepared: model.prepared()?,
             config,
             frame,
             weights_sha256: hash,
@@ -54,15 +54,20 @@ impl PairNet {
         })
     }
 
-    /// A network being trained (weights in a var map).
-    pub fn from_model(model: Model, config: Config, frame: HeadFrame, hash: String) -> Self {
-        Self {
-            model,
+    /// A network from its layers (trained weights in a var map); takes their current values.
+    pub fn from_model(
+        model: Model,
+        config: Config,
+        frame: HeadFrame,
+        hash: String,
+    ) -> Result<Self> {
+        Ok(Self {
+            prepared: model.prepared()?,
             config,
             frame,
             weights_sha256: hash,
             device: Device::Cpu,
-        }
+        })
     }
 
     /// The configuration.
@@ -91,7 +96,7 @@ impl PairNet {
         canonical_order(&mut strips);
         let flat: Vec<f32> = strips.iter().flatten().copied().collect();
         let strips = Tensor::from_vec(flat, (axes.len(), PAIR_INPUT / 2), &self.device)?;
-        let logits = self.model.forward_strips(&strips)?;
+        let logits = self.prepared.forward_strips(&strips)?;
         let probs = candle_nn::ops::softmax(&logits, D::Minus1)?;
         Ok(probs.squeeze(0)?.to_vec1::<f32>()?)
     }

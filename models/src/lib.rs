@@ -16,6 +16,7 @@ pub mod features;
 pub mod net;
 pub mod train;
 pub mod weights;
+pub mod whiten;
 
 pub use classifier::PairNet;
 pub use error::{ModelError, Result};

@@ -108,6 +108,28 @@ impl Model {
         self.head_fc2.forward(&x)
     }
 
+    /// The layers laid out for one prediction at a time ([`Prepared`]).
+    pub fn prepared(&self) -> Result<Prepared> {
+        let t = |l: &Linear| l.weight().t()?.contiguous();
+        let bias = |l: &Linear| match l.bias() {
+            Some(b) => Ok(b.clone()),
+            None => Tensor::zeros(l.weight().dim(0)?, l.weight().dtype(), l.weight().device()),
+        };
+        let w1 = self.pair_fc1.weight();
+        let half = PAIR_INPUT / 2;
+        let first = Tensor::cat(&[w1.narrow(1, 0, half)?, w1.narrow(1, half, half)?], 0)?;
+        Ok(Prepared {
+            first: first.t()?.contiguous()?,
+            b1: bias(&self.pair_fc1)?,
+            w2: t(&self.pair_fc2)?,
+            b2: bias(&self.pair_fc2)?,
+            w3: t(&self.head_fc1)?,
+            b3: bias(&self.head_fc1)?,
+            w4: t(&self.head_fc2)?,
+            b4: bias(&self.head_fc2)?,
+        })
+    }
+
     /// `pairs` of shape (batch, n_pairs, 180) → logits (batch, n_styles).
     pub fn forward(&self, pairs: &Tensor) -> Result<Tensor> {
         let (batch, n_pairs, width) = pairs.dims3()?;
@@ -118,5 +140,50 @@ impl Model {
         let pooled = x.reshape((batch, n_pairs, hidden))?.max(1)?;
         let x = self.head_fc1.forward(&pooled)?.relu()?;
         self.head_fc2.forward(&x)
+    }
+}
+
+/// The network's weights transposed into contiguous (input × output) matrices, for inference: the
+/// same products as [`Model::forward_strips`], but the matrix library reads each weight matrix in
+/// place instead of repacking all of it at every product (which was a third of a prediction's
+/// instructions). Built once when a network is loaded.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Both halves of the first layer side by side: (90, 2 × pair_hidden).
+    first: Tensor,
+    b1: Tensor,
+    w2: Tensor,
+    b2: Tensor,
+    w3: Tensor,
+    b3: Tensor,
+    w4: Tensor,
+    b4: Tensor,
+}
+
+impl Prepared {
+    /// Logits (1, n_styles) for `strips` of shape (n, 90) in canonical order.
+    pub fn forward_strips(&self, strips: &Tensor) -> Result<Tensor> {
+        let n = strips.dim(0)?;
+        let hidden = self.b1.dim(0)?;
+        // Row 2i is strip i through the first half of the layer, row 2i + 1 through the second.
+        let halves = strips.matmul(&self.first)?.reshape((2 * n, hidden))?;
+        let pairs: Vec<(u32, u32)> = if n == 1 {
+            vec![(0, 1)]
+        } else {
+            (0..n as u32)
+                .flat_map(|i| (i + 1..n as u32).map(move |j| (2 * i, 2 * j + 1)))
+                .collect()
+        };
+        let (left, right): (Vec<u32>, Vec<u32>) = pairs.into_iter().unzip();
+        let n_pairs = left.len();
+        let device = strips.device();
+        let left = Tensor::from_vec(left, n_pairs, device)?;
+        let right = Tensor::from_vec(right, n_pairs, device)?;
+        let x = (halves.index_select(&left, 0)? + halves.index_select(&right, 0)?)?;
+        let x = x.broadcast_add(&self.b1)?.relu()?;
+        let x = x.matmul(&self.w2)?.broadcast_add(&self.b2)?.relu()?;
+        let pooled = x.max_keepdim(0)?;
+        let x = pooled.matmul(&self.w3)?.broadcast_add(&self.b3)?.relu()?;
+        x.matmul(&self.w4)?.broadcast_add(&self.b4)
     }
 }

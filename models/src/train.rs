@@ -4,8 +4,9 @@
 
 use crate::data::{Split, draw_query, training_pool};
 use crate::error::{ModelError, Result};
-use crate::features::{Perturbation, strips_of_axes};
+use crate::features::{Perturbation, StripInput, normalise, strips_of_axes};
 use crate::net::{Config, Model, PAIR_INPUT};
+use crate::whiten::Whitening;
 use candle_core::{D, DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use hairbrush_core::db::Database;
@@ -30,6 +31,11 @@ pub struct TrainConfig {
     /// Further variations per generated style that training draws from besides the database's
     /// own training variations ([`training_pool`]).
     pub extra_variations: usize,
+    /// Whitening of the inputs during training ([`crate::whiten`]): the variance floor, or `None`
+    /// to train on plain inputs. Folded into the first layer at the end either way.
+    pub whiten_floor: Option<f64>,
+    /// Strips sampled from the training pool to fit the whitening.
+    pub whiten_samples: usize,
 }
 
 impl Default for TrainConfig {
@@ -42,6 +48,8 @@ impl Default for TrainConfig {
             learning_rate: 2e-3,
             perturbation: Perturbation::default(),
             extra_variations: 16,
+            whiten_floor: None,
+            whiten_samples: 20_000,
         }
     }
 }
@@ -111,6 +119,28 @@ pub fn train(
     )?;
     let pool = training_pool(db, head, settings.extra_variations)?;
     let frame = head.frame();
+    let whitening = match settings.whiten_floor {
+        None => None,
+        Some(floor) => {
+            let mut rng = SplitMix64::new(settings.seed ^ 0x0217_0003);
+            let strips: Vec<StripInput> = (0..settings.whiten_samples)
+                .map(|_| {
+                    let style = rng.below(pool.styles.len());
+                    let q = draw_query(
+                        &pool,
+                        head,
+                        style,
+                        1,
+                        Split::All,
+                        &settings.perturbation,
+                        &mut rng,
+                    );
+                    normalise(&q.axes[0], &frame)
+                })
+                .collect();
+            Some(Whitening::fit(&strips, floor)?)
+        }
+    };
     let mut rng = SplitMix64::new(settings.seed ^ 0xda7a_0002);
     let total = settings.epochs * settings.steps_per_epoch;
     for step in 0..total {
@@ -139,6 +169,9 @@ pub fn train(
             rows.extend(strips_of_axes(&q.axes, &frame));
             labels.push(q.style as u32);
         }
+        if let Some(w) = &whitening {
+            w.apply(&mut rows);
+        }
         let strips = Tensor::from_vec(
             rows,
             (settings.batch, n_strips, PAIR_INPUT / 2),
@@ -161,6 +194,9 @@ pub fn train(
             loss: loss.to_scalar::<f32>()?,
             accuracy: correct,
         });
+    }
+    if let Some(w) = &whitening {
+        w.fold_into(&varmap)?;
     }
     Ok((varmap, model))
 }

@@ -49,6 +49,11 @@ pub struct WeightsMeta {
     /// existed).
     #[serde(default)]
     pub extra_variations: usize,
+    /// Variance floor of the input whitening training used (folded into the first layer, so the
+    /// file holds a network on plain inputs); `None` when trained on plain inputs (and in files from
+    /// before whitening existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub whiten_floor: Option<f64>,
     /// Wall-clock training time (s).
     pub train_seconds: f64,
     /// Accuracy on the check set.

@@ -1,6 +1,6 @@
 //! The strip-pair network: shapes, the per-strip fast path equal to the pair forward, permutation
 //! invariance, the shipped weights reproducing their recorded check-set accuracy on the database
-//! they were trained on, and clear errors for corrupt or mismatched weights.
+//! they were trained on, clear errors for corrupt or mismatched weights, and seeded training.
 
 use candle_core::{DType, Device, Tensor};
 use hairbrush_core::db::{DEFAULT_SEED, Database};
@@ -11,7 +11,7 @@ use hairbrush_models::data::{Split, models_of, training_pool};
 use hairbrush_models::eval::{evaluate, held_out};
 use hairbrush_models::features::{n_pairs, pairs_of_axes, strips_of_axes};
 use hairbrush_models::net::{Config, PAIR_INPUT};
-use hairbrush_models::train::init;
+use hairbrush_models::train::{TrainConfig, init, train};
 use hairbrush_models::weights::{SHIPPED_META, SHIPPED_WEIGHTS, WeightsMeta, load, shipped};
 use hairbrush_models::{ModelError, PairNet};
 
@@ -95,7 +95,8 @@ fn shapes_and_the_fast_path_agree_with_the_pair_forward() {
             .expect("flat")
             .to_vec1()
             .expect("vec");
-        let net = PairNet::from_model(model.clone(), cfg.clone(), frame, "test".into());
+        let net = PairNet::from_model(model.clone(), cfg.clone(), frame, "test".into())
+            .expect("prepared");
         let probs = net.probabilities(&a).expect("probabilities");
         let sum: f32 = probs.iter().sum();
         assert!((sum - 1.0).abs() < 1e-5);
@@ -113,7 +114,7 @@ fn shapes_and_the_fast_path_agree_with_the_pair_forward() {
 fn the_order_of_the_strips_does_not_change_the_output() {
     let cfg = config(5);
     let (_, model) = init(&cfg, 9).expect("init");
-    let net = PairNet::from_model(model, cfg, HeadFrame::HM08, "test".into());
+    let net = PairNet::from_model(model, cfg, HeadFrame::HM08, "test".into()).expect("prepared");
     let a = axes(6);
     let reference = net.probabilities(&a).expect("p");
     for rotation in 1..6 {
@@ -188,4 +189,63 @@ fn the_training_pool_holds_no_held_out_variation() {
         let extra = if style.source == "generated" { 2 } else { 0 };
         assert_eq!(pooled.models.len(), train.len() + extra, "{}", style.id);
     }
+}
+
+#[test]
+fn training_is_deterministic_for_a_seed_and_whitening_is_folded_into_plain_weights() {
+    let head = Head::hm08().expect("head");
+    let db = Database::generate(&head, DEFAULT_SEED).expect("db");
+    let cfg = Config {
+        pair_hidden: 16,
+        head_hidden: 8,
+        style_ids: db.styles.iter().map(|s| s.id.clone()).collect(),
+    };
+    let settings = |whiten_floor| TrainConfig {
+        epochs: 1,
+        steps_per_epoch: 3,
+        batch: 4,
+        extra_variations: 0,
+        whiten_floor,
+        whiten_samples: 300,
+        ..TrainConfig::default()
+    };
+    let weights = |s: &TrainConfig| {
+        let (varmap, model) = train(&db, &head, &cfg, s, |_| {}).expect("trains");
+        let data = varmap.data().lock().expect("vars");
+        let mut named: Vec<(String, Vec<f32>)> = data
+            .iter()
+            .map(|(k, v)| {
+                let values = v.as_tensor().flatten_all().and_then(|t| t.to_vec1::<f32>());
+                (k.clone(), values.expect("values"))
+            })
+            .collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        drop(data);
+        (named, model)
+    };
+    let whitened = settings(Some(1e-3));
+    let (first, model) = weights(&whitened);
+    let (second, _) = weights(&whitened);
+    assert_eq!(first, second, "same seed, same weights");
+    let (plain, _) = weights(&settings(None));
+    assert_ne!(first, plain, "whitening changes the training");
+    // The folded network keeps the paper's shapes and runs on plain strips.
+    let names: Vec<&str> = first.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "head.fc1.bias",
+            "head.fc1.weight",
+            "head.fc2.bias",
+            "head.fc2.weight",
+            "pair.fc1.bias",
+            "pair.fc1.weight",
+            "pair.fc2.bias",
+            "pair.fc2.weight"
+        ]
+    );
+    let net = PairNet::from_model(model, cfg, head.frame(), "test".into()).expect("prepared");
+    let p = net.probabilities(&axes(3)).expect("predicts");
+    assert_eq!(p.len(), db.styles.len());
+    assert!(p.iter().all(|x| x.is_finite()));
 }
