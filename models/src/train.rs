@@ -48,7 +48,7 @@ impl Default for TrainConfig {
             learning_rate: 2e-3,
             perturbation: Perturbation::default(),
             extra_variations: 16,
-            whiten_floor: None,
+            whiten_floor: Some(1e-2),
             whiten_samples: 20_000,
         }
     }
