@@ -1,6 +1,7 @@
 //! Training from scratch: weights initialised from the project's own seeded generator in sorted name
 //! order (candle's CPU device cannot be seeded), batches of generated queries ([`crate::data`]) with
-//! one strip count per batch, AdamW, cross-entropy. Deterministic for a seed.
+//! one strip count per batch, AdamW, cross-entropy, inputs whitened ([`crate::whiten`]) and the
+//! whitening folded into the first layer at the end. Deterministic for a seed.
 
 use crate::data::{Split, draw_query, training_pool};
 use crate::error::{ModelError, Result};
@@ -32,7 +33,8 @@ pub struct TrainConfig {
     /// own training variations ([`training_pool`]).
     pub extra_variations: usize,
     /// Whitening of the inputs during training ([`crate::whiten`]): the variance floor, or `None`
-    /// to train on plain inputs. Folded into the first layer at the end either way.
+    /// to train on plain inputs. When on, it is folded into the first layer at the end, so the
+    /// returned network takes plain inputs.
     pub whiten_floor: Option<f64>,
     /// Strips sampled from the training pool to fit the whitening.
     pub whiten_samples: usize,
