@@ -13,6 +13,18 @@ use serde::{Deserialize, Serialize};
 /// Values per input pair.
 pub const PAIR_INPUT: usize = 2 * N_SAMPLES * 3;
 
+/// The pairs of `n` strips the network sees: every `(i, j)` with `i < j`, or a single strip with
+/// itself.
+fn strip_pairs(n: usize) -> Vec<(u32, u32)> {
+    if n == 1 {
+        vec![(0, 0)]
+    } else {
+        (0..n as u32)
+            .flat_map(|i| (i + 1..n as u32).map(move |j| (i, j)))
+            .collect()
+    }
+}
+
 /// Network settings, and the styles its outputs stand for.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Config {
@@ -79,13 +91,7 @@ impl Model {
         let w1 = self.pair_fc1.weight();
         let first = flat.matmul(&w1.narrow(1, 0, half)?.t()?)?;
         let second = flat.matmul(&w1.narrow(1, half, half)?.t()?)?;
-        let pairs: Vec<(u32, u32)> = if n == 1 {
-            vec![(0, 0)]
-        } else {
-            (0..n as u32)
-                .flat_map(|i| (i + 1..n as u32).map(move |j| (i, j)))
-                .collect()
-        };
+        let pairs = strip_pairs(n);
         let n_pairs = pairs.len();
         let (left, right): (Vec<u32>, Vec<u32>) = (0..batch as u32)
             .flat_map(|b| {
@@ -167,14 +173,10 @@ impl Prepared {
         let hidden = self.b1.dim(0)?;
         // Row 2i is strip i through the first half of the layer, row 2i + 1 through the second.
         let halves = strips.matmul(&self.first)?.reshape((2 * n, hidden))?;
-        let pairs: Vec<(u32, u32)> = if n == 1 {
-            vec![(0, 1)]
-        } else {
-            (0..n as u32)
-                .flat_map(|i| (i + 1..n as u32).map(move |j| (2 * i, 2 * j + 1)))
-                .collect()
-        };
-        let (left, right): (Vec<u32>, Vec<u32>) = pairs.into_iter().unzip();
+        let (left, right): (Vec<u32>, Vec<u32>) = strip_pairs(n)
+            .into_iter()
+            .map(|(i, j)| (2 * i, 2 * j + 1))
+            .unzip();
         let n_pairs = left.len();
         let device = strips.device();
         let left = Tensor::from_vec(left, n_pairs, device)?;

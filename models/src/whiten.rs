@@ -77,18 +77,6 @@ fn jacobi_eigen(mut a: Vec<f64>, n: usize) -> (Vec<f64>, Vec<f64>) {
 }
 
 impl Whitening {
-    /// The identity map (no whitening).
-    pub fn identity() -> Self {
-        let mut matrix = vec![0.0; W * W];
-        for i in 0..W {
-            matrix[i * W + i] = 1.0;
-        }
-        Self {
-            mean: vec![0.0; W],
-            matrix,
-        }
-    }
-
     /// ZCA whitening of `strips`: `M = U·diag(1/√(λ + floor))·Uᵀ`, `floor` a variance in the
     /// inputs' units (radius-normalised coordinates, squared).
     pub fn fit(strips: &[StripInput], floor: f64) -> Result<Self> {
