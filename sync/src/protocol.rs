@@ -97,11 +97,11 @@ pub enum Message {
         n_ops: u64,
     },
     /// An automerge sync-protocol message (catch-up), either direction.
-    Sync(Vec<u8>),
+    Sync(#[serde(with = "byte_fields::one")] Vec<u8>),
     /// Server → client: the server has nothing more to say in the sync protocol.
     SyncDone,
     /// Automerge changes: a client's new edits, or (server → client) others' durable edits.
-    Changes(Vec<Vec<u8>>),
+    Changes(#[serde(with = "byte_fields::many")] Vec<Vec<u8>>),
     /// Server → client: these changes of yours are durable (SHA-256 change hashes).
     Ack(Vec<[u8; 32]>),
     /// Client → server: my presence.
@@ -133,6 +133,107 @@ pub enum Message {
     Ping(u64),
     /// Answer to `Ping`.
     Pong(u64),
+}
+
+/// Byte strings as serde bytes instead of sequences of `u8`: postcard writes both as a varint
+/// length and the raw bytes, so the wire format is the same, but a byte string is copied in one go
+/// where a sequence went through serde one element at a time (a tenth of a loaded relay's and of a
+/// client's CPU went there).
+mod byte_fields {
+    use serde::de::{Error, SeqAccess, Visitor};
+    use serde::ser::SerializeSeq;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+    use std::fmt;
+
+    /// One byte string, borrowed (serialising).
+    struct Borrowed<'a>(&'a [u8]);
+
+    impl Serialize for Borrowed<'_> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            s.serialize_bytes(self.0)
+        }
+    }
+
+    /// One byte string, owned (deserialising).
+    struct Owned(Vec<u8>);
+
+    impl<'de> Deserialize<'de> for Owned {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            d.deserialize_byte_buf(OwnedVisitor).map(Owned)
+        }
+    }
+
+    struct OwnedVisitor;
+
+    impl<'de> Visitor<'de> for OwnedVisitor {
+        type Value = Vec<u8>;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a byte string")
+        }
+
+        fn visit_bytes<E: Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
+            Ok(v.to_vec())
+        }
+
+        fn visit_byte_buf<E: Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
+            Ok(v)
+        }
+
+        // Formats that write bytes as a sequence (the same wire bytes in postcard).
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<u8>, A::Error> {
+            let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
+            while let Some(b) = seq.next_element::<u8>()? {
+                out.push(b);
+            }
+            Ok(out)
+        }
+    }
+
+    pub mod one {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
+            s.serialize_bytes(v)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+            d.deserialize_byte_buf(OwnedVisitor)
+        }
+    }
+
+    pub mod many {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(v: &[Vec<u8>], s: S) -> Result<S::Ok, S::Error> {
+            let mut seq = s.serialize_seq(Some(v.len()))?;
+            for bytes in v {
+                seq.serialize_element(&Borrowed(bytes))?;
+            }
+            seq.end()
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<u8>>, D::Error> {
+            struct ManyVisitor;
+            impl<'de> Visitor<'de> for ManyVisitor {
+                type Value = Vec<Vec<u8>>;
+
+                fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                    f.write_str("a sequence of byte strings")
+                }
+
+                fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                    // The hint comes from the peer: bounded before it sizes anything.
+                    let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(4096));
+                    while let Some(Owned(b)) = seq.next_element::<Owned>()? {
+                        out.push(b);
+                    }
+                    Ok(out)
+                }
+            }
+            d.deserialize_seq(ManyVisitor)
+        }
+    }
 }
 
 impl Message {
@@ -187,5 +288,50 @@ impl Message {
             Message::Ping(_) => "ping",
             Message::Pong(_) => "pong",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn long(n: usize, salt: u8) -> Vec<u8> {
+        (0..n).map(|i| (i as u8).wrapping_mul(31) ^ salt).collect()
+    }
+
+    #[test]
+    fn byte_strings_keep_the_wire_format_of_byte_sequences() {
+        // What the messages encoded to when the fields were plain sequences of u8: postcard's
+        // encoding of the Vec itself, after the version byte and the variant index.
+        let changes = vec![long(3, 1), Vec::new(), long(300, 7)];
+        let sync = long(200, 9);
+        let mut want_changes = vec![PROTOCOL_VERSION, 3];
+        want_changes.extend(postcard::to_allocvec(&changes).expect("postcard"));
+        let mut want_sync = vec![PROTOCOL_VERSION, 1];
+        want_sync.extend(postcard::to_allocvec(&sync).expect("postcard"));
+        let got_changes = Message::Changes(changes.clone()).encode();
+        let got_sync = Message::Sync(sync.clone()).encode();
+        assert_eq!(got_changes, want_changes);
+        assert_eq!(got_sync, want_sync);
+        assert_eq!(
+            Message::decode(&want_changes),
+            Ok(Message::Changes(changes))
+        );
+        assert_eq!(Message::decode(&want_sync), Ok(Message::Sync(sync)));
+    }
+
+    #[test]
+    fn truncated_or_oversized_byte_strings_are_refused() {
+        let bytes = Message::Changes(vec![long(40, 2), long(5, 3)]).encode();
+        for cut in 1..bytes.len() {
+            assert!(Message::decode(&bytes[..cut]).is_err(), "cut at {cut}");
+        }
+        // A length far beyond the input: an error, not an allocation of that size.
+        let mut huge = vec![PROTOCOL_VERSION, 3, 1];
+        huge.extend([0xff, 0xff, 0xff, 0xff, 0x0f]);
+        assert!(Message::decode(&huge).is_err());
+        let mut many = vec![PROTOCOL_VERSION, 3];
+        many.extend([0xff, 0xff, 0xff, 0xff, 0x0f]);
+        assert!(Message::decode(&many).is_err());
     }
 }

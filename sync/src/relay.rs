@@ -840,6 +840,10 @@ async fn room_task<S: LogStore>(
                 None => break,
             }
         };
+        // Let the connections that are ready deliver what they hold first (one turn of the
+        // scheduler): under load the batch is then larger, and every batch costs one automerge call,
+        // one durable write and one frame per peer whatever its size.
+        tokio::task::yield_now().await;
         let mut batch = vec![first];
         while batch.len() < 1024 {
             match rx.try_recv() {
