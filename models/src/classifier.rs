@@ -5,7 +5,7 @@
 use crate::error::{ModelError, Result};
 use crate::features::{StripInput, canonical_order, normalise};
 use crate::net::{Config, Model, PAIR_INPUT, Prepared};
-use candle_core::{D, DType, Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use hairbrush_core::head::HeadFrame;
 use hairbrush_core::strip::Axis;
@@ -18,6 +18,18 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect()
+}
+
+/// `exp(lᵢ − max) / Σ exp(l − max)`, with the project's own `expf` (the same bits on every
+/// platform).
+fn softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut out: Vec<f32> = logits.iter().map(|l| libm::expf(l - max)).collect();
+    let total: f32 = out.iter().sum();
+    for p in &mut out {
+        *p /= total;
+    }
+    out
 }
 
 /// The strip-pair network, ready for inference.
@@ -96,9 +108,7 @@ impl PairNet {
         canonical_order(&mut strips);
         let flat: Vec<f32> = strips.iter().flatten().copied().collect();
         let strips = Tensor::from_vec(flat, (axes.len(), PAIR_INPUT / 2), &self.device)?;
-        let logits = self.prepared.forward_strips(&strips)?;
-        let probs = candle_nn::ops::softmax(&logits, D::Minus1)?;
-        Ok(probs.squeeze(0)?.to_vec1::<f32>()?)
+        Ok(softmax(&self.prepared.logits(&strips)?))
     }
 }
 

@@ -116,10 +116,12 @@ impl Model {
 
     /// The layers laid out for one prediction at a time ([`Prepared`]).
     pub fn prepared(&self) -> Result<Prepared> {
-        let t = |l: &Linear| l.weight().t()?.contiguous();
-        let bias = |l: &Linear| match l.bias() {
-            Some(b) => Ok(b.clone()),
-            None => Tensor::zeros(l.weight().dim(0)?, l.weight().dtype(), l.weight().device()),
+        let transposed = |l: &Linear| l.weight().t()?.contiguous();
+        let bias = |l: &Linear| -> Result<Vec<f32>> {
+            match l.bias() {
+                Some(b) => b.to_vec1::<f32>(),
+                None => Ok(vec![0.0; l.weight().dim(0)?]),
+            }
         };
         let w1 = self.pair_fc1.weight();
         let half = PAIR_INPUT / 2;
@@ -127,11 +129,11 @@ impl Model {
         Ok(Prepared {
             first: first.t()?.contiguous()?,
             b1: bias(&self.pair_fc1)?,
-            w2: t(&self.pair_fc2)?,
+            w2: transposed(&self.pair_fc2)?,
             b2: bias(&self.pair_fc2)?,
-            w3: t(&self.head_fc1)?,
+            w3: transposed(&self.head_fc1)?,
             b3: bias(&self.head_fc1)?,
-            w4: t(&self.head_fc2)?,
+            w4: transposed(&self.head_fc2)?,
             b4: bias(&self.head_fc2)?,
         })
     }
@@ -150,42 +152,86 @@ impl Model {
 }
 
 /// The network's weights transposed into contiguous (input × output) matrices, for inference: the
-/// same products as [`Model::forward_strips`], but the matrix library reads each weight matrix in
-/// place instead of repacking all of it at every product (which was a third of a prediction's
+/// same network as [`Model::forward_strips`]. The products go through the matrix library, which
+/// reads each weight matrix in place instead of repacking all of it at every product; everything
+/// between them — the pair sums, biases, ReLUs and the max over pairs — runs on plain slices, where
+/// each tensor operation cost more in bookkeeping than in arithmetic (a sixth of a prediction's
 /// instructions). Built once when a network is loaded.
 #[derive(Debug, Clone)]
 pub struct Prepared {
     /// Both halves of the first layer side by side: (90, 2 × pair_hidden).
     first: Tensor,
-    b1: Tensor,
+    b1: Vec<f32>,
+    /// (pair_hidden in × pair_hidden out).
     w2: Tensor,
-    b2: Tensor,
+    b2: Vec<f32>,
+    /// (pair_hidden × head_hidden).
     w3: Tensor,
-    b3: Tensor,
+    b3: Vec<f32>,
+    /// (head_hidden × n_styles).
     w4: Tensor,
-    b4: Tensor,
+    b4: Vec<f32>,
 }
 
 impl Prepared {
     /// Logits (1, n_styles) for `strips` of shape (n, 90) in canonical order.
     pub fn forward_strips(&self, strips: &Tensor) -> Result<Tensor> {
+        let logits = self.logits(strips)?;
+        let n = logits.len();
+        Tensor::from_vec(logits, (1, n), strips.device())
+    }
+
+    /// The logits of [`Prepared::forward_strips`], as a vector.
+    pub fn logits(&self, strips: &Tensor) -> Result<Vec<f32>> {
         let n = strips.dim(0)?;
-        let hidden = self.b1.dim(0)?;
-        // Row 2i is strip i through the first half of the layer, row 2i + 1 through the second.
-        let halves = strips.matmul(&self.first)?.reshape((2 * n, hidden))?;
-        let (left, right): (Vec<u32>, Vec<u32>) = strip_pairs(n)
-            .into_iter()
-            .map(|(i, j)| (2 * i, 2 * j + 1))
-            .unzip();
-        let n_pairs = left.len();
-        let device = strips.device();
-        let left = Tensor::from_vec(left, n_pairs, device)?;
-        let right = Tensor::from_vec(right, n_pairs, device)?;
-        let x = (halves.index_select(&left, 0)? + halves.index_select(&right, 0)?)?;
-        let x = x.broadcast_add(&self.b1)?.relu()?;
-        let x = x.matmul(&self.w2)?.broadcast_add(&self.b2)?.relu()?;
-        let pooled = x.max_keepdim(0)?;
-        let x = pooled.matmul(&self.w3)?.broadcast_add(&self.b3)?.relu()?;
-        x.matmul(&self.w4)?.broadcast_add(&self.b4)
+        let hidden = self.b1.len();
+        // Row i is strip i through both halves of the layer: [A·sᵢ | B·sᵢ].
+        let halves = strips
+            .matmul(&self.first)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let pairs = strip_pairs(n);
+        let mut x = Vec::with_capacity(pairs.len() * hidden);
+        for &(i, j) in &pairs {
+            let a = &halves[2 * hidden * i as usize..][..hidden];
+            let b = &halves[2 * hidden * j as usize + hidden..][..hidden];
+            x.extend(
+                a.iter()
+                    .zip(b)
+                    .zip(&self.b1)
+                    .map(|((a, b), c)| (a + b + c).max(0.0)),
+            );
+        }
+        let x = Tensor::from_vec(x, (pairs.len(), hidden), strips.device())?;
+        let second = x.matmul(&self.w2)?.flatten_all()?.to_vec1::<f32>()?;
+        // Bias and ReLU commute with the max over pairs (both are monotone per feature).
+        let mut pooled = vec![f32::NEG_INFINITY; hidden];
+        for row in second.chunks_exact(hidden) {
+            for (p, v) in pooled.iter_mut().zip(row) {
+                *p = p.max(*v);
+            }
+        }
+        for (p, b) in pooled.iter_mut().zip(&self.b2) {
+            *p = (*p + b).max(0.0);
+        }
+        // The single rows through the head: the matrix library's vector product (it uses the
+        // widest vector unit it finds at run time; a plain loop gets the baseline's).
+        let row = |v: Vec<f32>| Tensor::from_vec(v, (1, hidden), strips.device());
+        let mut head = row(pooled)?
+            .matmul(&self.w3)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        for (h, b) in head.iter_mut().zip(&self.b3) {
+            *h = (*h + b).max(0.0);
+        }
+        let n_head = head.len();
+        let mut logits = Tensor::from_vec(head, (1, n_head), strips.device())?
+            .matmul(&self.w4)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        for (l, b) in logits.iter_mut().zip(&self.b4) {
+            *l += b;
+        }
+        Ok(logits)
     }
 }
