@@ -184,6 +184,9 @@ impl Prepared {
     /// The logits of [`Prepared::forward_strips`], as a vector.
     pub fn logits(&self, strips: &Tensor) -> Result<Vec<f32>> {
         let n = strips.dim(0)?;
+        if n == 0 {
+            candle_core::bail!("a prediction needs at least one strip");
+        }
         let hidden = self.b1.len();
         // Row i is strip i through both halves of the layer: [A·sᵢ | B·sᵢ].
         let halves = strips
@@ -216,8 +219,7 @@ impl Prepared {
         }
         // The single rows through the head: the matrix library's vector product (it uses the
         // widest vector unit it finds at run time; a plain loop gets the baseline's).
-        let row = |v: Vec<f32>| Tensor::from_vec(v, (1, hidden), strips.device());
-        let mut head = row(pooled)?
+        let mut head = Tensor::from_vec(pooled, (1, hidden), strips.device())?
             .matmul(&self.w3)?
             .flatten_all()?
             .to_vec1::<f32>()?;

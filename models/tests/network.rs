@@ -108,6 +108,10 @@ fn shapes_and_the_fast_path_agree_with_the_pair_forward() {
             assert!((p - e / z).abs() < 1e-5, "{n} strips: {p} vs {}", e / z);
         }
     }
+    // No strips: an error, not a made-up answer.
+    let prepared = model.prepared().expect("prepared");
+    let none = Tensor::zeros((0, PAIR_INPUT / 2), DType::F32, &Device::Cpu).expect("empty");
+    assert!(prepared.logits(&none).is_err());
 }
 
 #[test]
