@@ -38,6 +38,12 @@ pub struct TrainArgs {
     /// squared; folded into the first layer at the end); 0 trains on plain inputs.
     #[arg(long, default_value_t = TrainConfig::default().whiten_floor.unwrap_or(0.0))]
     pub whiten_floor: f64,
+    /// Peak learning rate (AdamW; decayed linearly over the second half of training).
+    #[arg(long, default_value_t = TrainConfig::default().learning_rate)]
+    pub learning_rate: f64,
+    /// Label smoothing of the cross-entropy (0: none).
+    #[arg(long, default_value_t = TrainConfig::default().label_smoothing)]
+    pub label_smoothing: f64,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -92,6 +98,12 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&args.whiten_floor) {
         bail!("--whiten-floor must be 0..=1 (0: no whitening)");
     }
+    if !(args.learning_rate > 0.0 && args.learning_rate <= 1.0) {
+        bail!("--learning-rate must be in (0, 1]");
+    }
+    if !(0.0..0.5).contains(&args.label_smoothing) {
+        bail!("--label-smoothing must be 0..0.5");
+    }
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -102,6 +114,8 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         epochs: args.epochs,
         extra_variations: args.extra_variations,
         whiten_floor: (args.whiten_floor > 0.0).then_some(args.whiten_floor),
+        learning_rate: args.learning_rate,
+        label_smoothing: args.label_smoothing,
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -159,6 +173,8 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         batch: settings.batch,
         extra_variations: settings.extra_variations,
         whiten_floor: settings.whiten_floor,
+        learning_rate: Some(settings.learning_rate),
+        label_smoothing: (settings.label_smoothing > 0.0).then_some(settings.label_smoothing),
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,

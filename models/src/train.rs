@@ -38,6 +38,9 @@ pub struct TrainConfig {
     pub whiten_floor: Option<f64>,
     /// Strips sampled from the training pool to fit the whitening.
     pub whiten_samples: usize,
+    /// Label smoothing ε of the cross-entropy: the target puts 1 − ε on the label and spreads ε
+    /// over every style (0 = plain cross-entropy).
+    pub label_smoothing: f64,
 }
 
 impl Default for TrainConfig {
@@ -52,6 +55,7 @@ impl Default for TrainConfig {
             extra_variations: 16,
             whiten_floor: Some(1e-2),
             whiten_samples: 20_000,
+            label_smoothing: 0.0,
         }
     }
 }
@@ -69,6 +73,18 @@ pub struct Progress {
     pub loss: f32,
     /// Top-1 accuracy on this batch.
     pub accuracy: f32,
+}
+
+/// Cross-entropy against targets smoothed by `epsilon`: `(1 − ε)·NLL(label) + ε·mean over styles of
+/// −log p` (candle's plain cross-entropy when ε = 0).
+fn smoothed_cross_entropy(logits: &Tensor, targets: &Tensor, epsilon: f64) -> Result<Tensor> {
+    if epsilon <= 0.0 {
+        return Ok(candle_nn::loss::cross_entropy(logits, targets)?);
+    }
+    let log_p = candle_nn::ops::log_softmax(logits, D::Minus1)?;
+    let nll = candle_nn::loss::nll(&log_p, targets)?;
+    let uniform = log_p.mean(D::Minus1)?.mean_all()?.neg()?;
+    Ok(((nll * (1.0 - epsilon))? + (uniform * epsilon)?)?)
 }
 
 /// A fresh network with weights drawn from `seed` (uniform ±1/√fan_in, as PyTorch's default).
@@ -181,7 +197,7 @@ pub fn train(
         )?;
         let targets = Tensor::from_vec(labels, settings.batch, &Device::Cpu)?;
         let logits = model.forward_strip_batch(&strips)?;
-        let loss = candle_nn::loss::cross_entropy(&logits, &targets)?;
+        let loss = smoothed_cross_entropy(&logits, &targets, settings.label_smoothing)?;
         optimizer.backward_step(&loss)?;
         let predicted = logits.argmax(D::Minus1)?;
         let correct = predicted
@@ -201,4 +217,38 @@ pub fn train(
         w.fold_into(&varmap)?;
     }
     Ok((varmap, model))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smoothed_cross_entropy_is_the_plain_one_at_zero_and_matches_a_hand_computation() {
+        let rows = [[1.0f32, 2.0, 3.0], [0.0, 0.0, 5.0]];
+        let labels = [2u32, 0];
+        let logits = Tensor::from_vec(rows.concat(), (2, 3), &Device::Cpu).expect("logits");
+        let targets = Tensor::from_vec(labels.to_vec(), 2, &Device::Cpu).expect("targets");
+        let value = |eps: f64| -> f32 {
+            smoothed_cross_entropy(&logits, &targets, eps)
+                .and_then(|t| Ok(t.to_scalar::<f32>()?))
+                .expect("loss")
+        };
+        let plain = candle_nn::loss::cross_entropy(&logits, &targets)
+            .and_then(|t| t.to_scalar::<f32>())
+            .expect("plain");
+        assert_eq!(value(0.0), plain);
+        let eps = 0.1f64;
+        let mut want = 0.0f64;
+        for (row, &label) in rows.iter().zip(&labels) {
+            let z: f64 = row.iter().map(|&l| f64::from(l).exp()).sum();
+            let neg_log_p: Vec<f64> = row.iter().map(|&l| z.ln() - f64::from(l)).collect();
+            let uniform = neg_log_p.iter().sum::<f64>() / neg_log_p.len() as f64;
+            want += (1.0 - eps) * neg_log_p[label as usize] + eps * uniform;
+        }
+        want /= rows.len() as f64;
+        let got = value(eps);
+        assert!((f64::from(got) - want).abs() < 1e-5, "{got} vs {want}");
+        assert!((got - plain).abs() > 1e-3, "smoothing changes the loss");
+    }
 }

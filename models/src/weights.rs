@@ -54,6 +54,12 @@ pub struct WeightsMeta {
     /// before whitening existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub whiten_floor: Option<f64>,
+    /// Peak learning rate (absent in files from before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+    /// Label smoothing of the loss (absent when none, and in files from before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_smoothing: Option<f64>,
     /// Wall-clock training time (s).
     pub train_seconds: f64,
     /// Accuracy on the check set.
