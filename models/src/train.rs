@@ -1,7 +1,8 @@
 //! Training from scratch: weights initialised from the project's own seeded generator in sorted name
 //! order (candle's CPU device cannot be seeded), batches of generated queries ([`crate::data`]) with
-//! one strip count per batch, AdamW, cross-entropy, inputs whitened ([`crate::whiten`]) and the
-//! whitening folded into the first layer at the end. Deterministic for a seed.
+//! one strip count per batch, AdamW, cross-entropy (optionally label-smoothed), inputs whitened
+//! ([`crate::whiten`]) and the whitening folded into the first layer at the end. Deterministic for
+//! a seed.
 
 use crate::data::{Split, draw_query, training_pool};
 use crate::error::{ModelError, Result};
