@@ -3,7 +3,7 @@
 //! limit); probabilities go out, and core rounds them before ranking, ties broken by style id.
 
 use crate::error::{ModelError, Result};
-use crate::features::{StripInput, canonical_order, normalise};
+use crate::features::strips_of_axes;
 use crate::net::{Config, Model, PAIR_INPUT, Prepared};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -104,9 +104,7 @@ impl PairNet {
                 "a strip has non-finite coordinates".into(),
             ));
         }
-        let mut strips: Vec<StripInput> = axes.iter().map(|a| normalise(a, &self.frame)).collect();
-        canonical_order(&mut strips);
-        let flat: Vec<f32> = strips.iter().flatten().copied().collect();
+        let flat = strips_of_axes(axes, &self.frame);
         let strips = Tensor::from_vec(flat, (axes.len(), PAIR_INPUT / 2), &self.device)?;
         Ok(softmax(&self.prepared.logits(&strips)?))
     }

@@ -188,6 +188,15 @@ impl Prepared {
             candle_core::bail!("a prediction needs at least one strip");
         }
         let hidden = self.b1.len();
+        let device = strips.device();
+        // `rows` (n × k, row-major) times a prepared weight matrix, back as a vector.
+        let times = |rows: Vec<f32>, n: usize, w: &Tensor| -> Result<Vec<f32>> {
+            let k = rows.len() / n.max(1);
+            Tensor::from_vec(rows, (n, k), device)?
+                .matmul(w)?
+                .flatten_all()?
+                .to_vec1::<f32>()
+        };
         // Row i is strip i through both halves of the layer: [A·sᵢ | B·sᵢ].
         let halves = strips
             .matmul(&self.first)?
@@ -205,8 +214,7 @@ impl Prepared {
                     .map(|((a, b), c)| (a + b + c).max(0.0)),
             );
         }
-        let x = Tensor::from_vec(x, (pairs.len(), hidden), strips.device())?;
-        let second = x.matmul(&self.w2)?.flatten_all()?.to_vec1::<f32>()?;
+        let second = times(x, pairs.len(), &self.w2)?;
         // Bias and ReLU commute with the max over pairs (both are monotone per feature).
         let mut pooled = vec![f32::NEG_INFINITY; hidden];
         for row in second.chunks_exact(hidden) {
@@ -214,26 +222,23 @@ impl Prepared {
                 *p = p.max(*v);
             }
         }
-        for (p, b) in pooled.iter_mut().zip(&self.b2) {
-            *p = (*p + b).max(0.0);
-        }
+        add_bias(&mut pooled, &self.b2, true);
         // The single rows through the head: the matrix library's vector product (it uses the
         // widest vector unit it finds at run time; a plain loop gets the baseline's).
-        let mut head = Tensor::from_vec(pooled, (1, hidden), strips.device())?
-            .matmul(&self.w3)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
-        for (h, b) in head.iter_mut().zip(&self.b3) {
-            *h = (*h + b).max(0.0);
-        }
-        let n_head = head.len();
-        let mut logits = Tensor::from_vec(head, (1, n_head), strips.device())?
-            .matmul(&self.w4)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
-        for (l, b) in logits.iter_mut().zip(&self.b4) {
-            *l += b;
-        }
+        let mut head = times(pooled, 1, &self.w3)?;
+        add_bias(&mut head, &self.b3, true);
+        let mut logits = times(head, 1, &self.w4)?;
+        add_bias(&mut logits, &self.b4, false);
         Ok(logits)
+    }
+}
+
+/// `v += bias`, then ReLU when `relu`.
+fn add_bias(v: &mut [f32], bias: &[f32], relu: bool) {
+    for (x, b) in v.iter_mut().zip(bias) {
+        *x += b;
+        if relu {
+            *x = x.max(0.0);
+        }
     }
 }

@@ -140,8 +140,7 @@ pub enum Message {
 /// where a sequence went through serde one element at a time (a tenth of a loaded relay's and of a
 /// client's CPU went there).
 mod byte_fields {
-    use serde::de::{Error, SeqAccess, Visitor};
-    use serde::ser::SerializeSeq;
+    use serde::de::{Error, Visitor};
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
     use std::fmt;
 
@@ -159,34 +158,23 @@ mod byte_fields {
 
     impl<'de> Deserialize<'de> for Owned {
         fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-            d.deserialize_byte_buf(OwnedVisitor).map(Owned)
-        }
-    }
+            struct OwnedVisitor;
+            impl Visitor<'_> for OwnedVisitor {
+                type Value = Vec<u8>;
 
-    struct OwnedVisitor;
+                fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                    f.write_str("a byte string")
+                }
 
-    impl<'de> Visitor<'de> for OwnedVisitor {
-        type Value = Vec<u8>;
+                fn visit_bytes<E: Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
+                    Ok(v.to_vec())
+                }
 
-        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-            f.write_str("a byte string")
-        }
-
-        fn visit_bytes<E: Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
-            Ok(v.to_vec())
-        }
-
-        fn visit_byte_buf<E: Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
-            Ok(v)
-        }
-
-        // Formats that write bytes as a sequence (the same wire bytes in postcard).
-        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<u8>, A::Error> {
-            let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
-            while let Some(b) = seq.next_element::<u8>()? {
-                out.push(b);
+                fn visit_byte_buf<E: Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
+                    Ok(v)
+                }
             }
-            Ok(out)
+            d.deserialize_byte_buf(OwnedVisitor).map(Owned)
         }
     }
 
@@ -194,11 +182,11 @@ mod byte_fields {
         use super::*;
 
         pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
-            s.serialize_bytes(v)
+            Borrowed(v).serialize(s)
         }
 
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
-            d.deserialize_byte_buf(OwnedVisitor)
+            Owned::deserialize(d).map(|o| o.0)
         }
     }
 
@@ -206,32 +194,12 @@ mod byte_fields {
         use super::*;
 
         pub fn serialize<S: Serializer>(v: &[Vec<u8>], s: S) -> Result<S::Ok, S::Error> {
-            let mut seq = s.serialize_seq(Some(v.len()))?;
-            for bytes in v {
-                seq.serialize_element(&Borrowed(bytes))?;
-            }
-            seq.end()
+            s.collect_seq(v.iter().map(|b| Borrowed(b)))
         }
 
+        /// serde's `Vec` bounds what a peer's length claims may allocate up front.
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<u8>>, D::Error> {
-            struct ManyVisitor;
-            impl<'de> Visitor<'de> for ManyVisitor {
-                type Value = Vec<Vec<u8>>;
-
-                fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                    f.write_str("a sequence of byte strings")
-                }
-
-                fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
-                    // The hint comes from the peer: bounded before it sizes anything.
-                    let mut out = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(4096));
-                    while let Some(Owned(b)) = seq.next_element::<Owned>()? {
-                        out.push(b);
-                    }
-                    Ok(out)
-                }
-            }
-            d.deserialize_seq(ManyVisitor)
+            Vec::<Owned>::deserialize(d).map(|v| v.into_iter().map(|o| o.0).collect())
         }
     }
 }
