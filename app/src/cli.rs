@@ -226,6 +226,9 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             seed,
             classifier,
         } => {
+            // The guides are read and checked first: a bad file fails in milliseconds, before the
+            // database is generated.
+            let file = crate::suggest::read_guides(&guides)?;
             let world = World::load(seed)?;
             let network;
             let chosen: &dyn hairbrush_core::suggest::StyleClassifier = if classifier == "network" {
@@ -236,7 +239,7 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             };
             crate::suggest::run_suggest(
                 &world,
-                &guides,
+                &file,
                 style.as_deref(),
                 out.as_deref(),
                 json,

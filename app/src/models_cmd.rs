@@ -30,6 +30,10 @@ pub struct TrainArgs {
     /// Epochs (of 100 batches of 64 queries).
     #[arg(long, default_value_t = TrainConfig::default().epochs)]
     pub epochs: usize,
+    /// Batches per epoch (a short run for a quick check; the total is recorded in the weights'
+    /// JSON as `steps`).
+    #[arg(long, default_value_t = TrainConfig::default().steps_per_epoch)]
+    pub steps_per_epoch: usize,
     /// Further variations per generated style drawn beside the database's training variations
     /// (never the held-out ones); 0 trains on the database alone.
     #[arg(long, default_value_t = TrainConfig::default().extra_variations)]
@@ -92,6 +96,9 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(1..=1000).contains(&args.epochs) {
         bail!("--epochs must be 1..=1000");
     }
+    if !(1..=10_000).contains(&args.steps_per_epoch) {
+        bail!("--steps-per-epoch must be 1..=10000");
+    }
     if args.extra_variations > 200 {
         bail!("--extra-variations must be 0..=200");
     }
@@ -112,6 +119,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     let settings = TrainConfig {
         seed: args.seed,
         epochs: args.epochs,
+        steps_per_epoch: args.steps_per_epoch,
         extra_variations: args.extra_variations,
         whiten_floor: (args.whiten_floor > 0.0).then_some(args.whiten_floor),
         learning_rate: args.learning_rate,

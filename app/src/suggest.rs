@@ -33,13 +33,12 @@ pub fn read_guides(path: &Path) -> Result<GuidesFile> {
 /// Runs one suggestion and prints its JSON summary.
 pub fn run_suggest(
     world: &crate::context::World,
-    guides_path: &Path,
+    guides: &GuidesFile,
     style: Option<&str>,
     out: Option<&Path>,
     as_json: bool,
     classifier: &dyn StyleClassifier,
 ) -> Result<()> {
-    let guides = read_guides(guides_path)?;
     let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
     let t0 = Instant::now();
     let strips = guides.strips(&world.head)?;

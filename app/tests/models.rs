@@ -44,7 +44,17 @@ fn a_short_training_run_writes_weights_that_load() {
     let dir = temp_dir("train");
     let weights = dir.join("net.safetensors");
     let w = weights.display().to_string();
-    let out = hairbrush(&["train", "--epochs", "1", "--seed", "4", "--out", &w]);
+    // A short run (10 batches): the shipped recipe's path, end to end, in seconds.
+    let short = [
+        "train",
+        "--epochs",
+        "1",
+        "--steps-per-epoch",
+        "10",
+        "--seed",
+        "4",
+    ];
+    let out = hairbrush(&[&short[..], &["--out", w.as_str()]].concat());
     assert!(
         out.status.success(),
         "{}",
@@ -55,19 +65,12 @@ fn a_short_training_run_writes_weights_that_load() {
             .expect("json");
     assert_eq!(meta["format"], "hairbrush-pairnet");
     assert_eq!(meta["seed"], 4);
+    assert_eq!(meta["steps"], 10);
     assert_eq!(meta["weights_sha256"].as_str().map(str::len), Some(64));
     assert_eq!(meta["database_digest"].as_str().map(str::len), Some(64));
     // Training is deterministic: the same seed gives the same weights, byte for byte.
     let again = dir.join("again.safetensors");
-    let out = hairbrush(&[
-        "train",
-        "--epochs",
-        "1",
-        "--seed",
-        "4",
-        "--out",
-        &again.display().to_string(),
-    ]);
+    let out = hairbrush(&[&short[..], &["--out", again.to_string_lossy().as_ref()]].concat());
     assert!(
         out.status.success(),
         "{}",
@@ -97,6 +100,10 @@ fn a_short_training_run_writes_weights_that_load() {
     assert!(stderr.contains("SHA-256"), "{stderr}");
     let out = hairbrush(&["train", "--epochs", "0", "--out", &w]);
     assert!(!out.status.success());
+    let out = hairbrush(&["train", "--steps-per-epoch", "0", "--out", &w]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--steps-per-epoch"), "{stderr}");
 }
 
 #[test]
