@@ -16,6 +16,7 @@ use argmin::core::{CostFunction, Error as ArgminError, Executor, Gradient, State
 use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
 use glam::Vec3;
+use std::cell::RefCell;
 
 /// Blending coefficients of one basis.
 #[derive(Debug, Clone, PartialEq)]
@@ -123,6 +124,10 @@ fn unbounded(value: f64, (lo, hi): (f64, f64)) -> f64 {
 /// with the Gram matrix `G_kl = ⟨d_k, d_l⟩`, `g_k = ⟨P', d_k⟩`, `h_k = ⟨d_k, B'⟩`, `p = ⟨P', B'⟩` and
 /// `q = |B'|²`, all computed once per fit: each solver evaluation is then O(models²) instead of
 /// O(samples × models).
+///
+/// The line search asks for the cost and then the gradient at each point it tries, and L-BFGS asks
+/// for the gradient at the point it accepts once more: both come from one evaluation, kept for the
+/// last point (the same operations as apart, so the same bits).
 struct Problem {
     gram: Vec<Vec<f64>>,
     g: Vec<f64>,
@@ -130,6 +135,14 @@ struct Problem {
     c0: f64,
     p: f64,
     q: f64,
+    last: RefCell<Option<Evaluation>>,
+}
+
+/// The cost and gradient at one point.
+struct Evaluation {
+    x: Vec<f64>,
+    cost: f64,
+    gradient: Vec<f64>,
 }
 
 impl Problem {
@@ -150,7 +163,54 @@ impl Problem {
             c0: dot(target, target),
             p: dot(target, mean_rel),
             q: dot(mean_rel, mean_rel),
+            last: RefCell::new(None),
         }
+    }
+
+    /// The cost and the gradient at `x`, from the last evaluation when it was at `x` (bit for bit).
+    fn evaluate<R>(&self, x: &[f64], pick: impl FnOnce(&Evaluation) -> R) -> R {
+        let mut last = self.last.borrow_mut();
+        let same = last.as_ref().is_some_and(|e| {
+            e.x.len() == x.len() && e.x.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits())
+        });
+        if !same {
+            *last = None;
+        }
+        pick(last.get_or_insert_with(|| {
+            let (cost, gradient) = self.cost_and_gradient(x);
+            Evaluation {
+                x: x.to_vec(),
+                cost,
+                gradient,
+            }
+        }))
+    }
+
+    /// Equation 6's cost (clamped at zero: rounding can take a perfect fit a hair below it) and its
+    /// gradient in the solver's parameters.
+    fn cost_and_gradient(&self, x: &[f64]) -> (f64, Vec<f64>) {
+        let m = self.g.len();
+        let mut grad = vec![0.0; m + 2];
+        let f = with_scratch(m, |alpha, g_alpha, df_dalpha| {
+            let (t, s) = self.unpack_into(x, alpha);
+            let (ag, ah, aga) = self.terms(alpha, g_alpha);
+            let df_dt = -2.0 * ag + 2.0 * t * aga + 2.0 * s * ah;
+            let df_ds = -2.0 * self.p + 2.0 * t * ah + 2.0 * s * self.q;
+            for (k, out) in df_dalpha.iter_mut().enumerate() {
+                *out = -2.0 * t * self.g[k] + 2.0 * t * t * g_alpha[k] + 2.0 * t * s * self.h[k];
+            }
+            let weighted: f64 = df_dalpha.iter().zip(alpha.iter()).map(|(g, w)| g * w).sum();
+            grad[0] = df_dt * bounded(x[0], T_RANGE).1;
+            for j in 0..m {
+                grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
+            }
+            grad[m + 1] = df_ds * bounded(x[m + 1], S_RANGE).1;
+            self.c0 - 2.0 * t * ag - 2.0 * s * self.p
+                + t * t * aga
+                + 2.0 * t * s * ah
+                + s * s * self.q
+        });
+        (f.max(0.0), grad)
     }
 
     fn unpack(&self, x: &[f64]) -> (f64, Vec<f64>, f64) {
@@ -208,16 +268,7 @@ impl CostFunction for Problem {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
-        let f = with_scratch(self.g.len(), |alpha, g_alpha, _| {
-            let (t, s) = self.unpack_into(x, alpha);
-            let (ag, ah, aga) = self.terms(alpha, g_alpha);
-            self.c0 - 2.0 * t * ag - 2.0 * s * self.p
-                + t * t * aga
-                + 2.0 * t * s * ah
-                + s * s * self.q
-        });
-        // Rounding can take a perfect fit a hair below zero.
-        Ok(f.max(0.0))
+        Ok(self.evaluate(x, |e| e.cost))
     }
 }
 
@@ -225,24 +276,7 @@ impl Gradient for Problem {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, ArgminError> {
-        let m = self.g.len();
-        let mut grad = vec![0.0; m + 2];
-        with_scratch(m, |alpha, g_alpha, df_dalpha| {
-            let (t, s) = self.unpack_into(x, alpha);
-            let (ag, ah, aga) = self.terms(alpha, g_alpha);
-            let df_dt = -2.0 * ag + 2.0 * t * aga + 2.0 * s * ah;
-            let df_ds = -2.0 * self.p + 2.0 * t * ah + 2.0 * s * self.q;
-            for (k, out) in df_dalpha.iter_mut().enumerate() {
-                *out = -2.0 * t * self.g[k] + 2.0 * t * t * g_alpha[k] + 2.0 * t * s * self.h[k];
-            }
-            let weighted: f64 = df_dalpha.iter().zip(alpha.iter()).map(|(g, w)| g * w).sum();
-            grad[0] = df_dt * bounded(x[0], T_RANGE).1;
-            for j in 0..m {
-                grad[j + 1] = alpha[j] * (df_dalpha[j] - weighted);
-            }
-            grad[m + 1] = df_ds * bounded(x[m + 1], S_RANGE).1;
-        });
-        Ok(grad)
+        Ok(self.evaluate(x, |e| e.gradient.clone()))
     }
 }
 
