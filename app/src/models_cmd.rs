@@ -27,7 +27,7 @@ pub struct TrainArgs {
     /// Seed of initialisation and training data.
     #[arg(long, default_value_t = TrainConfig::default().seed)]
     pub seed: u64,
-    /// Epochs (of 100 batches of 64 queries).
+    /// Epochs (of `--steps-per-epoch` batches, 100 by default, of 64 queries).
     #[arg(long, default_value_t = TrainConfig::default().epochs)]
     pub epochs: usize,
     /// Batches per epoch (a short run for a quick check; the total is recorded in the weights'
