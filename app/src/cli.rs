@@ -6,7 +6,6 @@ use crate::export::{style_mesh, write_meshes};
 use anyhow::{Context as _, Result};
 use clap::{Parser, Subcommand};
 use hairbrush_core::db::{Curl, DEFAULT_SEED, Database};
-use hairbrush_core::head::Head;
 use serde_json::json;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -334,7 +333,8 @@ fn db_list(seed: u64, as_json: bool) -> Result<()> {
 }
 
 fn db_info(seed: u64, as_json: bool, threads: Option<usize>) -> Result<()> {
-    let world = World::load_with_threads(seed, threads)?;
+    // Always generated here: this command times the generation.
+    let world = World::generate_with_threads(seed, threads)?;
     let db = &world.db;
     let n_strips: usize = db.styles.iter().map(|s| s.n_strips()).sum();
     let n_models: usize = db.styles.iter().map(|s| s.models.len()).sum();
@@ -356,6 +356,7 @@ fn db_info(seed: u64, as_json: bool, threads: Option<usize>) -> Result<()> {
         "level_set_dims": world.head.level_set().dims(),
         "level_set_cell": world.head.level_set().cell(),
         "threads": threads.unwrap_or_else(|| crate::context::ThreadRunner::default().threads),
+        "cache_file": crate::context::DbCache::from_env().map(|c| c.path(seed)),
     });
     if as_json {
         println!("{}", serde_json::to_string_pretty(&info)?);
@@ -380,7 +381,7 @@ fn export(args: &ExportArgs) -> Result<()> {
             args.style
         );
     }
-    let head = Head::hm08().context("loading the default hm08 head")?;
+    let head = crate::context::load_head(crate::context::DbCache::from_env().as_ref())?;
     // Only the requested style is generated: identical to the one in the full database.
     let style = Database::generate_style(&head, args.seed, &args.style)?;
     let mesh = style_mesh(&head, &style, args.variation, curl)?;
@@ -396,9 +397,14 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
     let t0 = Instant::now();
     let world = World::load(seed)?;
     println!(
-        "head loaded in {:.0} ms; database of {} styles generated in {:.0} ms (digest {})",
+        "head loaded in {:.0} ms; database of {} styles {} in {:.0} ms (digest {})",
         world.head_ms,
         world.db.styles.len(),
+        if world.db_cached.is_some() {
+            "read from the cache"
+        } else {
+            "generated"
+        },
         world.db_ms,
         &world.digest().to_string()[..16]
     );

@@ -388,7 +388,7 @@ impl StripsFile {
 /// Loads a head: the default hm08, or an OBJ (its cranium fitted as a sphere).
 pub fn load_head(path: Option<&Path>) -> Result<Head> {
     match path {
-        None => Head::hm08().context("loading the default hm08 head"),
+        None => crate::context::load_head(crate::context::DbCache::from_env().as_ref()),
         Some(p) => {
             let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
             Head::from_obj(&bytes, &HeadOptions::default())

@@ -277,8 +277,33 @@ impl Head {
         )
     }
 
+    /// [`Head::hm08`] with the level set `level_set` instead of a new one when it fits this head
+    /// (see [`Head::from_obj_reusing`]).
+    pub fn hm08_reusing(level_set: Option<LevelSet>) -> Result<(Self, bool)> {
+        Self::from_obj_reusing(
+            HM08_HEAD_OBJ,
+            &HeadOptions {
+                frame: Some(HeadFrame::HM08),
+                ..HeadOptions::default()
+            },
+            level_set,
+        )
+    }
+
     /// A head from OBJ bytes.
     pub fn from_obj(bytes: &[u8], options: &HeadOptions) -> Result<Self> {
+        Self::from_obj_reusing(bytes, options, None).map(|(head, _)| head)
+    }
+
+    /// [`Head::from_obj`], taking `level_set` (one built earlier for the same head, kept in a cache)
+    /// instead of building it when it has exactly the grid this head's would have and names only
+    /// its triangles ([`LevelSet::fits`]); whether it did is the second value. Building is most of
+    /// a head's cost.
+    pub fn from_obj_reusing(
+        bytes: &[u8],
+        options: &HeadOptions,
+        level_set: Option<LevelSet>,
+    ) -> Result<(Self, bool)> {
         let obj = ObjMesh::parse(bytes)?;
         let group =
             match &options.group {
@@ -378,11 +403,14 @@ impl Head {
             .filter(|o| is_scalp[o.index as usize])
             .cloned()
             .collect();
-        let level_set = LevelSet::build(
-            &surface,
+        let (cell, margin) = (
             options.cell_relative * frame.radius,
             options.margin_relative * frame.radius,
         );
+        let (level_set, reused) = match level_set {
+            Some(l) if l.fits(&surface, cell, margin) => (l, true),
+            _ => (LevelSet::build(&surface, cell, margin), false),
+        };
         let mut mesh = Mesh {
             positions: surface.positions.clone(),
             normals: Vec::new(),
@@ -390,17 +418,20 @@ impl Head {
             indices: surface.triangles.iter().flatten().copied().collect(),
         };
         mesh.recompute_normals();
-        Ok(Self {
-            surface,
-            frame,
-            hairline: options.hairline.clone(),
-            is_scalp,
-            scalp_area,
-            tree: RTree::bulk_load(objects),
-            scalp_tree: RTree::bulk_load(scalp_objects),
-            level_set,
-            mesh,
-        })
+        Ok((
+            Self {
+                surface,
+                frame,
+                hairline: options.hairline.clone(),
+                is_scalp,
+                scalp_area,
+                tree: RTree::bulk_load(objects),
+                scalp_tree: RTree::bulk_load(scalp_objects),
+                level_set,
+                mesh,
+            },
+            reused,
+        ))
     }
 
     /// The cranium frame.

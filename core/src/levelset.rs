@@ -7,6 +7,7 @@
 //! raster sweep over the 26-neighbourhood; every node is signed with the angle-weighted pseudonormal
 //! (Bærentzen & Aanæs) of the feature of its nearest triangle that holds its closest point.
 
+use crate::error::{CoreError, Result};
 use crate::geom::{Feature, closest_point_triangle};
 use glam::{Vec3, Vec4};
 
@@ -41,6 +42,19 @@ pub struct LevelSet {
 
 const UNSET: u32 = u32::MAX;
 
+/// The bounding box of a surface's triangles.
+fn bounds(surface: &impl SignedSurface) -> (Vec3, Vec3) {
+    let mut lo = Vec3::splat(f32::INFINITY);
+    let mut hi = Vec3::splat(f32::NEG_INFINITY);
+    for t in 0..surface.n_triangles() {
+        for p in surface.triangle(t) {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+    }
+    (lo, hi)
+}
+
 /// Offsets of a cell's eight corners from its lowest node.
 const CORNERS: [(usize, usize, usize); 8] = [
     (0, 0, 0),
@@ -59,17 +73,8 @@ impl LevelSet {
     /// collision.
     pub fn build(surface: &impl SignedSurface, cell: f32, margin: f32) -> Self {
         let n_tris = surface.n_triangles();
-        let mut lo = Vec3::splat(f32::INFINITY);
-        let mut hi = Vec3::splat(f32::NEG_INFINITY);
-        for t in 0..n_tris {
-            for p in surface.triangle(t) {
-                lo = lo.min(p);
-                hi = hi.max(p);
-            }
-        }
-        let origin = Vec3::new(lo.x - margin, lo.y, lo.z - margin);
-        let top = Vec3::new(hi.x + margin, hi.y + margin, hi.z + margin);
-        let dims = [0, 1, 2].map(|a| (((top[a] - origin[a]) / cell).ceil() as usize + 1).max(2));
+        let (lo, hi) = bounds(surface);
+        let (origin, dims) = Self::grid_of(lo, hi, cell, margin);
         let n_nodes = dims[0] * dims[1] * dims[2];
         let node = |i: usize, j: usize, k: usize| i + dims[0] * (j + dims[1] * k);
         let position =
@@ -242,6 +247,134 @@ impl LevelSet {
             nearest_triangle: from,
             thin,
         }
+    }
+
+    /// The grid [`LevelSet::build`] lays over a surface bounded by `lo`, `hi`: its origin and node
+    /// counts.
+    fn grid_of(lo: Vec3, hi: Vec3, cell: f32, margin: f32) -> (Vec3, [usize; 3]) {
+        let origin = Vec3::new(lo.x - margin, lo.y, lo.z - margin);
+        let top = Vec3::new(hi.x + margin, hi.y + margin, hi.z + margin);
+        let dims = [0, 1, 2].map(|a| (((top[a] - origin[a]) / cell).ceil() as usize + 1).max(2));
+        (origin, dims)
+    }
+
+    /// Whether this level set has the grid [`LevelSet::build`] would lay over `surface` with these
+    /// parameters and names only its triangles: a level set read back (see
+    /// [`LevelSet::from_bytes`]) is used for a head only then.
+    pub fn fits(&self, surface: &impl SignedSurface, cell: f32, margin: f32) -> bool {
+        let (lo, hi) = bounds(surface);
+        let (origin, dims) = Self::grid_of(lo, hi, cell, margin);
+        let n = surface.n_triangles();
+        origin.to_array().map(f32::to_bits) == self.origin.to_array().map(f32::to_bits)
+            && dims == self.dims
+            && cell.to_bits() == self.cell.to_bits()
+            && self
+                .nearest_triangle
+                .iter()
+                .all(|&t| t == UNSET || (t as usize) < n)
+    }
+
+    /// Every field as bytes (little-endian), for a cache: [`LevelSet::from_bytes`] reads them back.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let n = self.distance.len();
+        let mut out = Vec::with_capacity(64 + n * 21);
+        let f = |out: &mut Vec<u8>, x: f32| out.extend_from_slice(&x.to_bits().to_le_bytes());
+        for x in self.origin.to_array() {
+            f(&mut out, x);
+        }
+        f(&mut out, self.cell);
+        for d in self.dims {
+            out.extend_from_slice(&(d as u64).to_le_bytes());
+        }
+        for x in self.upper.to_array() {
+            f(&mut out, x);
+        }
+        f(&mut out, self.inv_cell);
+        for &x in &self.distance {
+            f(&mut out, x);
+        }
+        for v in &self.direction {
+            for x in v.to_array() {
+                f(&mut out, x);
+            }
+        }
+        for t in &self.nearest_triangle {
+            out.extend_from_slice(&t.to_le_bytes());
+        }
+        out.extend(self.thin.iter().map(|&b| u8::from(b)));
+        out
+    }
+
+    /// A level set from [`LevelSet::to_bytes`]; sizes that do not match the grid, non-finite
+    /// values and flags other than 0 and 1 are errors.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let bad = |why: &str| CoreError::Decode(format!("level set: {why}"));
+        let word = |k: usize| -> Result<[u8; 4]> {
+            bytes
+                .get(4 * k..4 * k + 4)
+                .and_then(|b| b.try_into().ok())
+                .ok_or_else(|| bad("cut short"))
+        };
+        let f = |k: usize| word(k).map(f32::from_le_bytes);
+        let origin = Vec3::new(f(0)?, f(1)?, f(2)?);
+        let cell = f(3)?;
+        let mut dims = [0usize; 3];
+        for (a, d) in dims.iter_mut().enumerate() {
+            let lo = u64::from(u32::from_le_bytes(word(4 + 2 * a)?));
+            let hi = u64::from(u32::from_le_bytes(word(5 + 2 * a)?));
+            *d = usize::try_from(lo | (hi << 32)).map_err(|_| bad("grid size"))?;
+        }
+        let upper = Vec3::new(f(10)?, f(11)?, f(12)?);
+        let inv_cell = f(13)?;
+        let n = dims
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+            .filter(|&n| n >= 8 && dims.iter().all(|&d| d >= 2))
+            .ok_or_else(|| bad("grid size"))?;
+        let head = 4 * 14;
+        if n.checked_mul(21).and_then(|b| b.checked_add(head)) != Some(bytes.len()) {
+            return Err(bad("its size does not match its grid"));
+        }
+        if ![cell, inv_cell]
+            .iter()
+            .chain(&origin.to_array())
+            .chain(&upper.to_array())
+            .all(|x| x.is_finite())
+            || cell <= 0.0
+        {
+            return Err(bad("a non-finite or non-positive grid"));
+        }
+        let floats = |from: usize, count: usize| -> Vec<f32> {
+            bytes[from..from + 4 * count]
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        };
+        let distance = floats(head, n);
+        let flat = floats(head + 4 * n, 3 * n);
+        let direction: Vec<Vec3> = flat.chunks_exact(3).map(Vec3::from_slice).collect();
+        let nearest_triangle: Vec<u32> = bytes[head + 16 * n..head + 20 * n]
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let flags = &bytes[head + 20 * n..];
+        if flags.iter().any(|&b| b > 1) {
+            return Err(bad("a flag other than 0 or 1"));
+        }
+        if !distance.iter().chain(&flat).all(|x| x.is_finite()) {
+            return Err(bad("a non-finite value"));
+        }
+        Ok(Self {
+            origin,
+            cell,
+            dims,
+            distance,
+            direction,
+            nearest_triangle,
+            thin: flags.iter().map(|&b| b == 1).collect(),
+            upper,
+            inv_cell,
+        })
     }
 
     /// Grid spacing.
@@ -521,5 +654,61 @@ impl LevelSet {
         let dir = self.node(i, j, k).map(|(_, dir)| dir).unwrap_or(Vec3::Y);
         let n = if d < 0.0 { dir } else { -dir };
         if n == Vec3::ZERO { Vec3::Y } else { n }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::head::{HM08_HEAD_OBJ, Head, HeadFrame, HeadOptions};
+
+    #[test]
+    fn bytes_round_trip_and_a_head_reuses_only_a_level_set_that_fits() {
+        let head = Head::hm08().expect("head");
+        let bytes = head.level_set().to_bytes();
+        let back = super::LevelSet::from_bytes(&bytes).expect("reads back");
+        assert_eq!(back.to_bytes(), bytes);
+        let (reused, was) = Head::hm08_reusing(Some(back)).expect("head");
+        assert!(was);
+        assert_eq!(reused.level_set().to_bytes(), bytes);
+        // Another cell size: the grid differs, so the head builds its own.
+        let other = HeadOptions {
+            frame: Some(HeadFrame::HM08),
+            cell_relative: HeadOptions::default().cell_relative * 1.5,
+            ..HeadOptions::default()
+        };
+        let (coarse, was) = Head::from_obj_reusing(
+            HM08_HEAD_OBJ,
+            &other,
+            super::LevelSet::from_bytes(&bytes).ok(),
+        )
+        .expect("head");
+        assert!(!was);
+        assert_ne!(coarse.level_set().dims(), head.level_set().dims());
+        // Cut, padded, non-finite or garbage bytes are errors, not panics.
+        for cut in [0, 10, 56, bytes.len() / 2, bytes.len() - 1] {
+            assert!(
+                super::LevelSet::from_bytes(&bytes[..cut]).is_err(),
+                "cut {cut}"
+            );
+        }
+        let mut padded = bytes.clone();
+        padded.push(0);
+        assert!(super::LevelSet::from_bytes(&padded).is_err());
+        let mut nan = bytes.clone();
+        nan[56..60].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(
+            super::LevelSet::from_bytes(&nan)
+                .expect_err("NaN distance")
+                .to_string()
+                .contains("non-finite")
+        );
+        let mut flag = bytes.clone();
+        if let Some(last) = flag.last_mut() {
+            *last = 7;
+        }
+        assert!(super::LevelSet::from_bytes(&flag).is_err());
+        let mut huge = bytes;
+        huge[16..24].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(super::LevelSet::from_bytes(&huge).is_err());
     }
 }

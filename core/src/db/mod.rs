@@ -4,6 +4,7 @@
 //! blendshape variations of the same topology, outer and inner layers, curliness levels, and five
 //! representative clusters per style for training the classifier.
 
+pub mod cache;
 pub mod cluster;
 pub mod curl;
 pub mod facial;
@@ -448,6 +449,11 @@ impl Database {
 
     /// SHA-256 of [`Database::canonical_bytes`], lowercase hex: the database version a session names.
     pub fn digest_hex(&self) -> String {
-        hex(&Sha256::digest(self.canonical_bytes()))
+        hex(&self.digest())
+    }
+
+    /// SHA-256 of [`Database::canonical_bytes`] (the bytes of [`Database::digest_hex`]).
+    pub fn digest(&self) -> [u8; 32] {
+        Sha256::digest(self.canonical_bytes()).into()
     }
 }
