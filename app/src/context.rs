@@ -15,7 +15,7 @@ pub struct World {
     pub head: Head,
     /// The hairstyle database generated for it.
     pub db: Database,
-    /// Milliseconds spent building the head (parse, level set, trees).
+    /// Milliseconds spent building the head (parse, level set or its cached copy, trees).
     pub head_ms: f64,
     /// Milliseconds spent generating the database (or reading it from the cache).
     pub db_ms: f64,
@@ -157,11 +157,12 @@ impl World {
 }
 
 /// Where generated databases (and the default head's level set) are kept between commands:
-/// generating a database takes seconds, reading it back a fraction of that. A file belongs to one build of this program (the executable's size and
-/// modification time, the package and generator versions: any rebuild writes a new file) and one
-/// seed, and carries the database digest and a checksum: a file of another build, a cut or altered
-/// one is never used (the database is generated again and the file replaced). The newest
-/// [`DbCache::KEEP`] files of each kind stay; older ones are removed when a new one is written.
+/// generating a database takes seconds, reading it back a fraction of that. A file belongs to one
+/// build of this program (the executable's size and modification time, the package and generator
+/// versions: any rebuild writes a new file) and one seed, and carries the database digest and a
+/// checksum: a file of another build, a cut or altered one is never used (the database is
+/// generated again and the file replaced). The newest [`DbCache::KEEP`] files of each kind stay;
+/// older ones are removed when a new one is written.
 ///
 /// `HAIRBRUSH_CACHE_DIR` names the folder (default `$XDG_CACHE_HOME/hairbrush`, else
 /// `~/.cache/hairbrush`); `HAIRBRUSH_CACHE=off` turns the cache off.
