@@ -4,18 +4,14 @@
 //! kill -9 of the server during a `loadtest` loses no acknowledged op (`loadtest-verify`).
 
 mod common;
-use common::{hairbrush, last_line, temp_dir};
+use common::{bin, hairbrush, last_line, temp_dir};
 use serde_json::Value;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 const DEMO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/sessions/demo.json");
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
-}
 
 /// Starts `serve` on `listen`; returns the process and its URL (from its first line).
 fn serve(db: &Path, listen: &str) -> (Child, String) {

@@ -181,7 +181,7 @@ fn bad_scripts_and_files_are_clear_errors_that_lose_nothing() {
 #[test]
 fn kill_9_during_appends_loses_no_reported_op() {
     use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
+    use std::process::Stdio;
     let dir = temp_dir("sessions-kill");
     let db = dir.join("s.sqlite");
     let dbs = db.to_str().expect("utf-8");
@@ -201,7 +201,7 @@ fn kill_9_during_appends_loses_no_reported_op() {
         format!(r#"{{"users": ["ana"], "ops": [{}]}}"#, steps.join(",")),
     )
     .expect("write");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hairbrush"))
+    let mut child = common::bin()
         .args([
             "session",
             "run-script",

@@ -5,9 +5,21 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+/// The binary, with the tests' own database cache (under the target folder: the tests neither
+/// read nor fill the user's cache, and share one among themselves).
+pub fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_hairbrush"));
+    c.env(
+        "HAIRBRUSH_CACHE_DIR",
+        concat!(env!("CARGO_TARGET_TMPDIR"), "/hairbrush-cache"),
+    )
+    .env_remove("HAIRBRUSH_CACHE");
+    c
+}
+
 /// Runs the binary with `args`.
 pub fn hairbrush(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hairbrush"))
+    bin()
         .args(args)
         .output()
         .expect("the hairbrush binary runs")
