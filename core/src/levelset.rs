@@ -74,7 +74,7 @@ impl LevelSet {
     pub fn build(surface: &impl SignedSurface, cell: f32, margin: f32) -> Self {
         let n_tris = surface.n_triangles();
         let (lo, hi) = bounds(surface);
-        let (origin, dims) = Self::grid_of(lo, hi, cell, margin);
+        let (origin, dims, upper) = Self::grid_of(lo, hi, cell, margin);
         let n_nodes = dims[0] * dims[1] * dims[2];
         let node = |i: usize, j: usize, k: usize| i + dims[0] * (j + dims[1] * k);
         let position =
@@ -230,12 +230,6 @@ impl LevelSet {
                 }
             }
         }
-        let upper = origin
-            + Vec3::new(
-                (dims[0] - 1) as f32,
-                (dims[1] - 1) as f32,
-                (dims[2] - 1) as f32,
-            ) * cell;
         Self {
             upper,
             inv_cell: 1.0 / cell,
@@ -249,13 +243,19 @@ impl LevelSet {
         }
     }
 
-    /// The grid [`LevelSet::build`] lays over a surface bounded by `lo`, `hi`: its origin and node
-    /// counts.
-    fn grid_of(lo: Vec3, hi: Vec3, cell: f32, margin: f32) -> (Vec3, [usize; 3]) {
+    /// The grid [`LevelSet::build`] lays over a surface bounded by `lo`, `hi`: its origin, node
+    /// counts and node of largest coordinates.
+    fn grid_of(lo: Vec3, hi: Vec3, cell: f32, margin: f32) -> (Vec3, [usize; 3], Vec3) {
         let origin = Vec3::new(lo.x - margin, lo.y, lo.z - margin);
         let top = Vec3::new(hi.x + margin, hi.y + margin, hi.z + margin);
         let dims = [0, 1, 2].map(|a| (((top[a] - origin[a]) / cell).ceil() as usize + 1).max(2));
-        (origin, dims)
+        let upper = origin
+            + Vec3::new(
+                (dims[0] - 1) as f32,
+                (dims[1] - 1) as f32,
+                (dims[2] - 1) as f32,
+            ) * cell;
+        (origin, dims, upper)
     }
 
     /// Whether this level set has the grid [`LevelSet::build`] would lay over `surface` with these
@@ -263,11 +263,14 @@ impl LevelSet {
     /// [`LevelSet::from_bytes`]) is used for a head only then.
     pub fn fits(&self, surface: &impl SignedSurface, cell: f32, margin: f32) -> bool {
         let (lo, hi) = bounds(surface);
-        let (origin, dims) = Self::grid_of(lo, hi, cell, margin);
+        let (origin, dims, upper) = Self::grid_of(lo, hi, cell, margin);
         let n = surface.n_triangles();
-        origin.to_array().map(f32::to_bits) == self.origin.to_array().map(f32::to_bits)
+        let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+        bits(origin) == bits(self.origin)
             && dims == self.dims
             && cell.to_bits() == self.cell.to_bits()
+            && bits(upper) == bits(self.upper)
+            && (1.0 / cell).to_bits() == self.inv_cell.to_bits()
             && self
                 .nearest_triangle
                 .iter()
