@@ -56,6 +56,17 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
     }
     store.close().await;
     let snapshot = snapshot.expect("a snapshot was stored");
+    // Then a few more ops, fewer than the interval: changes after the snapshot that loading must
+    // add to it. (Sent together, the first ops can all reach the room in one batch, and its only
+    // snapshot would then hold every op.)
+    let more: Vec<_> = (total..total + 20)
+        .map(|n| maker.op("bo", u64::from(n), guide_at(0.001 * n as f32)))
+        .collect();
+    let prepared = bo.prepare(&more).expect("prepare");
+    bo.send_prepared(prepared).expect("send");
+    bo.wait_caught_up(Duration::from_secs(30))
+        .await
+        .expect("the last change acknowledged");
     assert!(snapshot.n_ops >= SNAPSHOT_EVERY_OPS, "{}", snapshot.n_ops);
     let mut via_snapshot =
         SessionDoc::load(&snapshot.bytes, ActorId::for_name("checker")).expect("loads");
