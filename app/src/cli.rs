@@ -13,7 +13,15 @@ use std::time::Instant;
 
 /// HairBrush: data-driven modelling of strip-based ("hair card") hair.
 #[derive(Debug, Parser)]
-#[command(name = "hairbrush", version, about)]
+#[command(
+    name = "hairbrush",
+    version,
+    about,
+    after_help = "Environment: the generated database and the head's level set are kept between \
+                  commands in $HAIRBRUSH_CACHE_DIR (default $XDG_CACHE_HOME/hairbrush or \
+                  ~/.cache/hairbrush), one set per build and seed; HAIRBRUSH_CACHE=off turns \
+                  that off."
+)]
 pub struct Cli {
     /// The command.
     #[command(subcommand)]
