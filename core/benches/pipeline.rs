@@ -1,12 +1,14 @@
-//! Criterion benchmarks of the pipeline: database generation, nearest-strip matching (R*-tree
+//! Criterion benchmarks of the pipeline: database generation (and its cache bytes: writing and
+//! reading them back; the head with a cached level set against one built), nearest-strip matching (R*-tree
 //! against brute force, side by side), and the whole suggestion as the style grows from 250 to 2,000
 //! strips (classification, matching, fitting, propagation, deformation, merging, collision, meshes),
 //! plus the fitting stage alone, and importing the six MakeHuman card meshes. Run with `cargo bench -p hairbrush-core --bench pipeline`.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, imported, scalp};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cache, cluster, imported, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::import::cards::{CardOptions, cards_to_strips};
+use hairbrush_core::levelset::LevelSet;
 use hairbrush_core::obj::ObjMesh;
 use hairbrush_core::strip::{Strip, axis_length};
 use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
@@ -52,6 +54,32 @@ fn benches(c: &mut Criterion) {
     group.bench_function("generate_one_style_long_middle", |b| {
         b.iter(|| {
             Database::generate_style(&head, DEFAULT_SEED, "scalp-long-middle").expect("style")
+        })
+    });
+    // The application's cache: the whole database to bytes and back (what a command reads instead
+    // of generating it).
+    let key = [7u8; 32];
+    let bytes = cache::encode(&db, &key, &db.digest());
+    group.bench_function("cache_encode_all", |b| {
+        b.iter(|| black_box(cache::encode(&db, &key, &[0; 32])))
+    });
+    group.bench_function("cache_decode_all", |b| {
+        b.iter(|| black_box(cache::decode(&bytes, &key).expect("decodes")))
+    });
+    group.finish();
+
+    // The default head built from scratch, against the same with its level set read back from
+    // cache bytes (the OBJ parse and the R*-trees in both).
+    let mut group = c.benchmark_group("head");
+    group.sample_size(10);
+    let level_set = head.level_set().to_bytes();
+    group.bench_function("hm08_build", |b| {
+        b.iter(|| black_box(Head::hm08().expect("head")))
+    });
+    group.bench_function("hm08_cached_level_set", |b| {
+        b.iter(|| {
+            let l = LevelSet::from_bytes(&level_set).expect("level set");
+            black_box(Head::hm08_reusing(Some(l)).expect("head"))
         })
     });
     group.finish();

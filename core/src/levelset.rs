@@ -293,16 +293,23 @@ impl LevelSet {
             f(&mut out, x);
         }
         f(&mut out, self.inv_cell);
-        for &x in &self.distance {
-            f(&mut out, x);
-        }
-        for v in &self.direction {
-            for x in v.to_array() {
+        if cfg!(target_endian = "little") {
+            // The fields' memory is already the layout.
+            out.extend_from_slice(bytemuck::cast_slice(&self.distance));
+            out.extend_from_slice(bytemuck::cast_slice(&self.direction));
+            out.extend_from_slice(bytemuck::cast_slice(&self.nearest_triangle));
+        } else {
+            for &x in &self.distance {
                 f(&mut out, x);
             }
-        }
-        for t in &self.nearest_triangle {
-            out.extend_from_slice(&t.to_le_bytes());
+            for v in &self.direction {
+                for x in v.to_array() {
+                    f(&mut out, x);
+                }
+            }
+            for t in &self.nearest_triangle {
+                out.extend_from_slice(&t.to_le_bytes());
+            }
         }
         out.extend(self.thin.iter().map(|&b| u8::from(b)));
         out
@@ -347,24 +354,29 @@ impl LevelSet {
         {
             return Err(bad("a non-finite or non-positive grid"));
         }
-        let floats = |from: usize, count: usize| -> Vec<f32> {
-            bytes[from..from + 4 * count]
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect()
-        };
-        let distance = floats(head, n);
-        let flat = floats(head + 4 * n, 3 * n);
-        let direction: Vec<Vec3> = flat.chunks_exact(3).map(Vec3::from_slice).collect();
-        let nearest_triangle: Vec<u32> = bytes[head + 16 * n..head + 20 * n]
-            .chunks_exact(4)
-            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        // Little-endian words into `out` (a copy where memory already has that layout).
+        fn words<T: bytemuck::Pod>(src: &[u8], out: &mut [T]) {
+            let dst: &mut [u8] = bytemuck::cast_slice_mut(out);
+            if cfg!(target_endian = "little") {
+                dst.copy_from_slice(src);
+            } else {
+                for (d, s) in dst.chunks_exact_mut(4).zip(src.chunks_exact(4)) {
+                    d.copy_from_slice(&[s[3], s[2], s[1], s[0]]);
+                }
+            }
+        }
+        let mut distance = vec![0.0f32; n];
+        words(&bytes[head..head + 4 * n], &mut distance);
+        let mut direction = vec![Vec3::ZERO; n];
+        words(&bytes[head + 4 * n..head + 16 * n], &mut direction);
+        let mut nearest_triangle = vec![0u32; n];
+        words(&bytes[head + 16 * n..head + 20 * n], &mut nearest_triangle);
+        let flat: &[f32] = bytemuck::cast_slice(&direction);
         let flags = &bytes[head + 20 * n..];
         if flags.iter().any(|&b| b > 1) {
             return Err(bad("a flag other than 0 or 1"));
         }
-        if !distance.iter().chain(&flat).all(|x| x.is_finite()) {
+        if !distance.iter().chain(flat).all(|x| x.is_finite()) {
             return Err(bad("a non-finite value"));
         }
         Ok(Self {

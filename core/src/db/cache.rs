@@ -52,10 +52,16 @@ pub fn encode(db: &Database, key: &[u8; 32], digest: &[u8; 32]) -> Vec<u8> {
         }
         w.len(style.models.len());
         for model in &style.models {
-            // Every model has one axis per strip: no length of its own.
-            for axis in model {
-                for p in axis {
-                    w.vec3(*p);
+            // Every model has one axis per strip: no length of its own. On little-endian machines
+            // the samples' memory is already the layout (a copy, not a loop over floats).
+            if cfg!(target_endian = "little") {
+                w.bytes
+                    .extend_from_slice(bytemuck::cast_slice::<Axis, u8>(model));
+            } else {
+                for axis in model {
+                    for p in axis {
+                        w.vec3(*p);
+                    }
                 }
             }
         }
@@ -176,13 +182,21 @@ pub fn decode(bytes: &[u8], key: &[u8; 32]) -> Result<(Database, [u8; 32])> {
         for _ in 0..n_models {
             // One read per model: the axes are its bytes in order, 12 per sample.
             let block = r.take(n_strips * N_SAMPLES * 12)?;
-            let mut xs = block
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
-            let mut next = || xs.next().unwrap_or(0.0);
-            let model: Vec<Axis> = (0..n_strips)
-                .map(|_| std::array::from_fn(|_| Vec3::new(next(), next(), next())))
-                .collect();
+            let mut model: Vec<Axis> = vec![[Vec3::ZERO; N_SAMPLES]; n_strips];
+            if cfg!(target_endian = "little") {
+                bytemuck::cast_slice_mut::<Axis, u8>(&mut model).copy_from_slice(block);
+            } else {
+                let mut xs = block
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+                for p in model.iter_mut().flatten() {
+                    *p = Vec3::new(
+                        xs.next().unwrap_or(0.0),
+                        xs.next().unwrap_or(0.0),
+                        xs.next().unwrap_or(0.0),
+                    );
+                }
+            }
             models.push(model);
         }
         let n_clusters = r.len(8)?;
