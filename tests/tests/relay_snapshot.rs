@@ -30,16 +30,17 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
         .expect("bo joins");
     // Twice the interval, in changes of 50 ops: past any session's staggered due point.
     let mut maker = OpMaker::resume(actor, bo.state().doc.ops());
-    let total = 2 * SNAPSHOT_EVERY_OPS as u32;
-    for c in 0..total / 50 {
-        let ops: Vec<_> = (0..50)
-            .map(|k| {
-                let n = c * 50 + k;
-                maker.op("bo", u64::from(n), guide_at(0.001 * n as f32))
-            })
+    // Ops `ns` as one change.
+    let mut send = |ns: std::ops::Range<u32>| {
+        let ops: Vec<_> = ns
+            .map(|n| maker.op("bo", u64::from(n), guide_at(0.001 * n as f32)))
             .collect();
         let prepared = bo.prepare(&ops).expect("prepare");
         bo.send_prepared(prepared).expect("send");
+    };
+    let total = 2 * SNAPSHOT_EVERY_OPS as u32;
+    for c in 0..total / 50 {
+        send(c * 50..c * 50 + 50);
     }
     bo.wait_caught_up(Duration::from_secs(30))
         .await
@@ -59,11 +60,7 @@ async fn a_busy_room_is_snapshotted_and_the_snapshot_matches_the_log() {
     // Then a few more ops, fewer than the interval: changes after the snapshot that loading must
     // add to it. (Sent together, the first ops can all reach the room in one batch, and its only
     // snapshot would then hold every op.)
-    let more: Vec<_> = (total..total + 20)
-        .map(|n| maker.op("bo", u64::from(n), guide_at(0.001 * n as f32)))
-        .collect();
-    let prepared = bo.prepare(&more).expect("prepare");
-    bo.send_prepared(prepared).expect("send");
+    send(total..total + 20);
     bo.wait_caught_up(Duration::from_secs(30))
         .await
         .expect("the last change acknowledged");

@@ -37,18 +37,7 @@ pub fn encode(db: &Database, key: &[u8; 32], digest: &[u8; 32]) -> Vec<u8> {
         w.str(&style.source);
         w.len(style.strips.len());
         for info in &style.strips {
-            w.vec3(info.root);
-            w.vec3(info.root_normal);
-            w.bytes.push(info.layer as u8);
-            for x in [
-                info.style.width_root,
-                info.style.width_tip,
-                info.style.curvature,
-                info.curl_phase,
-                info.clearance,
-            ] {
-                w.f32(x);
-            }
+            info.write_bytes(&mut w.bytes);
         }
         w.len(style.models.len());
         for model in &style.models {

@@ -81,6 +81,32 @@ pub struct StripInfo {
     pub clearance: f32,
 }
 
+impl StripInfo {
+    /// The bytes of this strip's topology (little-endian): root, root normal, layer, widths,
+    /// curvature, curl phase, clearance. Part of [`Database::canonical_bytes`] and of the cache
+    /// layout ([`cache`]), which reads them back.
+    pub fn write_bytes(&self, out: &mut Vec<u8>) {
+        for x in self
+            .root
+            .to_array()
+            .into_iter()
+            .chain(self.root_normal.to_array())
+        {
+            out.extend_from_slice(&x.to_bits().to_le_bytes());
+        }
+        out.push(self.layer as u8);
+        for x in [
+            self.style.width_root,
+            self.style.width_tip,
+            self.style.curvature,
+            self.curl_phase,
+            self.clearance,
+        ] {
+            out.extend_from_slice(&x.to_bits().to_le_bytes());
+        }
+    }
+}
+
 /// A hairstyle: topology, models (index 0 is the base model), clusters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Style {
@@ -409,24 +435,7 @@ impl Database {
             out.push(style.kind as u8);
             out.push(style.curliness_levels);
             for info in &style.strips {
-                for x in info
-                    .root
-                    .to_array()
-                    .into_iter()
-                    .chain(info.root_normal.to_array())
-                {
-                    push_f32(&mut out, x);
-                }
-                out.push(info.layer as u8);
-                for x in [
-                    info.style.width_root,
-                    info.style.width_tip,
-                    info.style.curvature,
-                    info.curl_phase,
-                    info.clearance,
-                ] {
-                    push_f32(&mut out, x);
-                }
+                info.write_bytes(&mut out);
             }
             for model in &style.models {
                 for axis in model {
