@@ -12,6 +12,7 @@ use hairbrush_core::head::Head;
 use hairbrush_core::rng::SplitMix64;
 use hairbrush_models::data::{Split, draw_query};
 use hairbrush_models::features::{Perturbation, strips_of_axes};
+use hairbrush_models::kernel::{Path, matmul_with};
 use hairbrush_models::net::{Model, PAIR_INPUT};
 use hairbrush_models::weights::{SHIPPED_WEIGHTS, shipped};
 use std::hint::black_box;
@@ -58,6 +59,20 @@ fn benches(c: &mut Criterion) {
         group.bench_with_input(BenchmarkId::new("prepared", n), n, |b, _| {
             b.iter(|| black_box(prepared.forward_strips(strips).expect("forward")))
         });
+    }
+    group.finish();
+    // The products of a 6-strip prediction on each kernel path (the same bits on all of them).
+    let mut group = c.benchmark_group("kernel");
+    let mut rng = SplitMix64::new(9);
+    for (rows, k, n) in [(6usize, 90usize, 512usize), (15, 256, 256), (1, 256, 128)] {
+        let x: Vec<f32> = (0..rows * k).map(|_| rng.range(-1.0, 1.0)).collect();
+        let w: Vec<f32> = (0..k * n).map(|_| rng.range(-0.1, 0.1)).collect();
+        for path in Path::available() {
+            let id = format!("{path:?}/{rows}x{k}x{n}");
+            group.bench_function(id, |b| {
+                b.iter(|| black_box(matmul_with(path, &x, rows, &w, n)))
+            });
+        }
     }
     group.finish();
 }

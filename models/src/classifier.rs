@@ -4,8 +4,8 @@
 
 use crate::error::{ModelError, Result};
 use crate::features::strips_of_axes;
-use crate::net::{Config, Model, PAIR_INPUT, Prepared};
-use candle_core::{DType, Device, Tensor};
+use crate::net::{Config, Model, Prepared};
+use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 use hairbrush_core::head::HeadFrame;
 use hairbrush_core::strip::Axis;
@@ -39,7 +39,6 @@ pub struct PairNet {
     config: Config,
     frame: HeadFrame,
     weights_sha256: String,
-    device: Device,
 }
 
 impl PairNet {
@@ -62,7 +61,6 @@ impl PairNet {
             config,
             frame,
             weights_sha256: hash,
-            device,
         })
     }
 
@@ -78,7 +76,6 @@ impl PairNet {
             config,
             frame,
             weights_sha256: hash,
-            device: Device::Cpu,
         })
     }
 
@@ -105,8 +102,7 @@ impl PairNet {
             ));
         }
         let flat = strips_of_axes(axes, &self.frame);
-        let strips = Tensor::from_vec(flat, (axes.len(), PAIR_INPUT / 2), &self.device)?;
-        Ok(softmax(&self.prepared.logits(&strips)?))
+        Ok(softmax(&self.prepared.logits_of(&flat)?))
     }
 }
 

@@ -6,13 +6,15 @@
 //! inference behind core's `StyleClassifier` trait ([`classifier`]). One network covers every style
 //! of the database (scalp, beard and eyebrow).
 
-#![forbid(unsafe_code)]
+// `kernel` alone may use `unsafe` (the vector intrinsics), each block with its reason.
+#![deny(unsafe_code)]
 
 pub mod classifier;
 pub mod data;
 pub mod error;
 pub mod eval;
 pub mod features;
+pub mod kernel;
 pub mod net;
 pub mod train;
 pub mod weights;

@@ -5,6 +5,7 @@
 //! (`pair.fc1`, `pair.fc2`, `head.fc1`, `head.fc2`, each `.weight`/`.bias`) are the names in the
 //! weights file.
 
+use crate::kernel;
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use hairbrush_core::strip::N_SAMPLES;
@@ -116,7 +117,8 @@ impl Model {
 
     /// The layers laid out for one prediction at a time ([`Prepared`]).
     pub fn prepared(&self) -> Result<Prepared> {
-        let transposed = |l: &Linear| l.weight().t()?.contiguous();
+        let flat = |t: Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1::<f32>() };
+        let transposed = |l: &Linear| flat(l.weight().t()?.contiguous()?);
         let bias = |l: &Linear| -> Result<Vec<f32>> {
             match l.bias() {
                 Some(b) => b.to_vec1::<f32>(),
@@ -127,7 +129,7 @@ impl Model {
         let half = PAIR_INPUT / 2;
         let first = Tensor::cat(&[w1.narrow(1, 0, half)?, w1.narrow(1, half, half)?], 0)?;
         Ok(Prepared {
-            first: first.t()?.contiguous()?,
+            first: flat(first.t()?.contiguous()?)?,
             b1: bias(&self.pair_fc1)?,
             w2: transposed(&self.pair_fc2)?,
             b2: bias(&self.pair_fc2)?,
@@ -152,24 +154,23 @@ impl Model {
 }
 
 /// The network's weights transposed into contiguous (input × output) matrices, for inference: the
-/// same network as [`Model::forward_strips`]. The products go through the matrix library, which
-/// reads each weight matrix in place instead of repacking all of it at every product; everything
-/// between them — the pair sums, biases, ReLUs and the max over pairs — runs on plain slices, where
-/// each tensor operation cost more in bookkeeping than in arithmetic (a sixth of a prediction's
-/// instructions). Built once when a network is loaded.
+/// same network as [`Model::forward_strips`], its products through [`crate::kernel`] — one
+/// summation order on every CPU, so a prediction's bits (and the style it ranks first) do not
+/// depend on the machine — and everything between them (the pair sums, biases, ReLUs and the max
+/// over pairs) on plain slices. Built once when a network is loaded.
 #[derive(Debug, Clone)]
 pub struct Prepared {
     /// Both halves of the first layer side by side: (90, 2 × pair_hidden).
-    first: Tensor,
+    first: Vec<f32>,
     b1: Vec<f32>,
     /// (pair_hidden in × pair_hidden out).
-    w2: Tensor,
+    w2: Vec<f32>,
     b2: Vec<f32>,
     /// (pair_hidden × head_hidden).
-    w3: Tensor,
+    w3: Vec<f32>,
     b3: Vec<f32>,
     /// (head_hidden × n_styles).
-    w4: Tensor,
+    w4: Vec<f32>,
     b4: Vec<f32>,
 }
 
@@ -183,25 +184,26 @@ impl Prepared {
 
     /// The logits of [`Prepared::forward_strips`], as a vector.
     pub fn logits(&self, strips: &Tensor) -> Result<Vec<f32>> {
-        let n = strips.dim(0)?;
-        if n == 0 {
-            candle_core::bail!("a prediction needs at least one strip");
+        let (_, width) = strips.dims2()?;
+        if width != PAIR_INPUT / 2 {
+            candle_core::bail!("a strip has {} values, not {width}", PAIR_INPUT / 2);
+        }
+        self.logits_of(&strips.flatten_all()?.to_vec1::<f32>()?)
+    }
+
+    /// The logits for `strips`: n rows of 90 values (the strips in canonical order), row-major.
+    pub fn logits_of(&self, strips: &[f32]) -> Result<Vec<f32>> {
+        let width = PAIR_INPUT / 2;
+        let n = strips.len() / width;
+        if n == 0 || strips.len() != n * width {
+            candle_core::bail!(
+                "a prediction needs whole strips of {width} values, at least one (got {} values)",
+                strips.len()
+            );
         }
         let hidden = self.b1.len();
-        let device = strips.device();
-        // `rows` (n × k, row-major) times a prepared weight matrix, back as a vector.
-        let times = |rows: Vec<f32>, n: usize, w: &Tensor| -> Result<Vec<f32>> {
-            let k = rows.len() / n.max(1);
-            Tensor::from_vec(rows, (n, k), device)?
-                .matmul(w)?
-                .flatten_all()?
-                .to_vec1::<f32>()
-        };
         // Row i is strip i through both halves of the layer: [A·sᵢ | B·sᵢ].
-        let halves = strips
-            .matmul(&self.first)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
+        let halves = kernel::matmul(strips, n, &self.first, 2 * hidden);
         let pairs = strip_pairs(n);
         let mut x = Vec::with_capacity(pairs.len() * hidden);
         for &(i, j) in &pairs {
@@ -214,7 +216,7 @@ impl Prepared {
                     .map(|((a, b), c)| (a + b + c).max(0.0)),
             );
         }
-        let second = times(x, pairs.len(), &self.w2)?;
+        let second = kernel::matmul(&x, pairs.len(), &self.w2, hidden);
         // Bias and ReLU commute with the max over pairs (both are monotone per feature).
         let mut pooled = vec![f32::NEG_INFINITY; hidden];
         for row in second.chunks_exact(hidden) {
@@ -223,11 +225,9 @@ impl Prepared {
             }
         }
         add_bias(&mut pooled, &self.b2, true);
-        // The single rows through the head: the matrix library's vector product (it uses the
-        // widest vector unit it finds at run time; a plain loop gets the baseline's).
-        let mut head = times(pooled, 1, &self.w3)?;
+        let mut head = kernel::matmul(&pooled, 1, &self.w3, self.b3.len());
         add_bias(&mut head, &self.b3, true);
-        let mut logits = times(head, 1, &self.w4)?;
+        let mut logits = kernel::matmul(&head, 1, &self.w4, self.b4.len());
         add_bias(&mut logits, &self.b4, false);
         Ok(logits)
     }
