@@ -69,7 +69,7 @@ pub fn matmul(x: &[f32], rows: usize, w: &[f32], n: usize) -> Vec<f32> {
 /// # Panics
 /// As [`matmul`].
 pub fn matmul_with(path: Path, x: &[f32], rows: usize, w: &[f32], n: usize) -> Vec<f32> {
-    let k = if rows == 0 { 0 } else { x.len() / rows };
+    let k = x.len().checked_div(rows).unwrap_or(0);
     assert_eq!(x.len(), rows * k, "x is not rows × k");
     assert_eq!(w.len(), k * n, "w is not k × n");
     let mut out = vec![0.0f32; rows * n];
