@@ -373,7 +373,13 @@ impl SessionDoc {
             }
             self.chunks[c].1 += decoded.len();
             self.inserted.extend(decoded.iter().map(|o| o.id));
-            self.ops.splice(flat..flat, decoded);
+            if flat == self.ops.len() {
+                // The usual case, an append: no tail to move (`splice` collects its input into a
+                // vector of its own first, then moves it).
+                self.ops.extend(decoded);
+            } else {
+                self.ops.splice(flat..flat, decoded);
+            }
         }
         for id in new_chunks {
             let have = self
