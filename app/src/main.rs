@@ -1,7 +1,7 @@
 //! The `hairbrush` command-line entry point.
 
 fn main() -> std::process::ExitCode {
-    pin_candle_threads();
+    prepare_environment();
     match hairbrush_app::cli::run(std::env::args_os()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -11,26 +11,40 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-/// candle asks for its thread count on every matrix product, and with `RAYON_NUM_THREADS` unset it
-/// counts the physical cores by reading `/proc/cpuinfo` each time: about 100 µs of a 180-µs
-/// prediction (`cargo bench -p hairbrush-models --bench inference`, with and without the variable).
-/// Setting the variable once, before anything else runs, makes the question free: one thread for
-/// everything but training (the network is small and a suggestion runs on one core), every
-/// available core for `train`. A value already in the environment is kept.
-fn pin_candle_threads() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_some() {
-        return;
+/// Environment the libraries read, set once before anything else runs (a value already in the
+/// environment is kept):
+///
+/// - `RAYON_NUM_THREADS`: candle asks for its thread count on every matrix product, and with the
+///   variable unset it counts the physical cores by reading `/proc/cpuinfo` each time (about 100 µs
+///   a product when inference still went through candle). One thread for everything but training,
+///   every available core for `train`.
+/// - `NODEVICE_SELECT=1` when `XDG_RUNTIME_DIR` is unset (a headless machine, CI, a container):
+///   Mesa's Vulkan device-selection layer would otherwise try to reach a Wayland compositor to
+///   learn the default GPU, and libwayland prints `error: XDG_RUNTIME_DIR is invalid or not set`
+///   twice per renderer — noise in front of a render that works. The renderer picks its adapter by
+///   its own preference anyway.
+fn prepare_environment() {
+    let mut set: Vec<(&str, String)> = Vec::new();
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let training = std::env::args_os().nth(1).is_some_and(|a| a == "train");
+        let threads = if training {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        } else {
+            1
+        };
+        set.push(("RAYON_NUM_THREADS", threads.to_string()));
     }
-    let training = std::env::args_os().nth(1).is_some_and(|a| a == "train");
-    let threads = if training {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    } else {
-        1
-    };
-    // SAFETY: this is the first thing `main` does: no other thread exists yet that could read or
-    // write the environment concurrently.
-    #[allow(unsafe_code)]
-    unsafe {
-        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("NODEVICE_SELECT").is_none()
+    {
+        set.push(("NODEVICE_SELECT", "1".to_string()));
+    }
+    for (key, value) in set {
+        // SAFETY: this is the first thing `main` does: no other thread exists yet that could read
+        // or write the environment concurrently.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::env::set_var(key, value);
+        }
     }
 }
