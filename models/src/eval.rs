@@ -83,6 +83,9 @@ pub struct Report {
     pub inference_p50_us: f64,
     /// 99th percentile of it (µs).
     pub inference_p99_us: f64,
+    /// The product kernel the timed predictions ran on (`avx512`, `avx2` or `portable`; every
+    /// one gives the same bits, [`crate::kernel`]).
+    pub inference_kernel: String,
     /// Network accuracy by number of input strips.
     pub by_strips: BTreeMap<usize, Accuracy>,
     /// Baseline accuracy by number of input strips.
@@ -186,6 +189,7 @@ pub fn evaluate(
         n_queries: queries.len(),
         inference_p50_us: pick(0.5),
         inference_p99_us: pick(0.99),
+        inference_kernel: crate::kernel::Path::best().name().to_string(),
         by_strips: by_strips.iter().map(|(k, t)| (*k, t.accuracy())).collect(),
         baseline_by_strips: base_by_strips
             .iter()

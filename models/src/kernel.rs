@@ -26,32 +26,44 @@ pub enum Path {
 impl Path {
     /// The fastest path this CPU runs.
     pub fn best() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
-                return Self::Avx512;
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                return Self::Avx2;
-            }
-        }
-        Self::Portable
+        [Self::Avx512, Self::Avx2]
+            .into_iter()
+            .find(|p| p.runs_here())
+            .unwrap_or(Self::Portable)
     }
 
     /// Every path this CPU runs, the portable one first.
     pub fn available() -> Vec<Self> {
-        let mut paths = vec![Self::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            let fma = std::is_x86_feature_detected!("fma");
-            if fma && std::is_x86_feature_detected!("avx2") {
-                paths.push(Self::Avx2);
+        [Self::Portable, Self::Avx2, Self::Avx512]
+            .into_iter()
+            .filter(|p| p.runs_here())
+            .collect()
+    }
+
+    /// Whether this CPU runs the path.
+    pub fn runs_here(self) -> bool {
+        match self {
+            Self::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => {
+                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
             }
-            if fma && std::is_x86_feature_detected!("avx512f") {
-                paths.push(Self::Avx512);
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => {
+                std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma")
             }
+            #[cfg(not(target_arch = "x86_64"))]
+            Self::Avx2 | Self::Avx512 => false,
         }
-        paths
+    }
+
+    /// A short name: `portable`, `avx2` or `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Portable => "portable",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+        }
     }
 }
 
@@ -78,7 +90,7 @@ pub fn matmul_with(path: Path, x: &[f32], rows: usize, w: &[f32], n: usize) -> V
     }
     let done = match path {
         #[cfg(target_arch = "x86_64")]
-        Path::Avx512 if Path::available().contains(&Path::Avx512) => {
+        Path::Avx512 if path.runs_here() => {
             // SAFETY: the CPU has AVX-512F and FMA (checked just above); the lengths were checked.
             #[allow(unsafe_code)]
             unsafe {
@@ -86,7 +98,7 @@ pub fn matmul_with(path: Path, x: &[f32], rows: usize, w: &[f32], n: usize) -> V
             }
         }
         #[cfg(target_arch = "x86_64")]
-        Path::Avx2 if Path::available().contains(&Path::Avx2) => {
+        Path::Avx2 if path.runs_here() => {
             // SAFETY: the CPU has AVX2 and FMA (checked just above); the lengths were checked.
             #[allow(unsafe_code)]
             unsafe {

@@ -193,6 +193,12 @@ impl Prepared {
 
     /// The logits for `strips`: n rows of 90 values (the strips in canonical order), row-major.
     pub fn logits_of(&self, strips: &[f32]) -> Result<Vec<f32>> {
+        self.logits_on(kernel::Path::best(), strips)
+    }
+
+    /// [`Prepared::logits_of`] with the products on a given kernel path (every path gives the
+    /// same bits; this lets tests and benchmarks compare them).
+    pub fn logits_on(&self, path: kernel::Path, strips: &[f32]) -> Result<Vec<f32>> {
         let width = PAIR_INPUT / 2;
         let n = strips.len() / width;
         if n == 0 || strips.len() != n * width {
@@ -203,7 +209,7 @@ impl Prepared {
         }
         let hidden = self.b1.len();
         // Row i is strip i through both halves of the layer: [A·sᵢ | B·sᵢ].
-        let halves = kernel::matmul(strips, n, &self.first, 2 * hidden);
+        let halves = kernel::matmul_with(path, strips, n, &self.first, 2 * hidden);
         let pairs = strip_pairs(n);
         let mut x = Vec::with_capacity(pairs.len() * hidden);
         for &(i, j) in &pairs {
@@ -216,7 +222,7 @@ impl Prepared {
                     .map(|((a, b), c)| (a + b + c).max(0.0)),
             );
         }
-        let second = kernel::matmul(&x, pairs.len(), &self.w2, hidden);
+        let second = kernel::matmul_with(path, &x, pairs.len(), &self.w2, hidden);
         // Bias and ReLU commute with the max over pairs (both are monotone per feature).
         let mut pooled = vec![f32::NEG_INFINITY; hidden];
         for row in second.chunks_exact(hidden) {
@@ -225,9 +231,9 @@ impl Prepared {
             }
         }
         add_bias(&mut pooled, &self.b2, true);
-        let mut head = kernel::matmul(&pooled, 1, &self.w3, self.b3.len());
+        let mut head = kernel::matmul_with(path, &pooled, 1, &self.w3, self.b3.len());
         add_bias(&mut head, &self.b3, true);
-        let mut logits = kernel::matmul(&head, 1, &self.w4, self.b4.len());
+        let mut logits = kernel::matmul_with(path, &head, 1, &self.w4, self.b4.len());
         add_bias(&mut logits, &self.b4, false);
         Ok(logits)
     }

@@ -3,14 +3,17 @@
 //! they were trained on, clear errors for corrupt or mismatched weights, and seeded training.
 
 use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
 use hairbrush_core::db::{DEFAULT_SEED, Database};
 use hairbrush_core::glam::Vec3;
 use hairbrush_core::head::{Head, HeadFrame};
+use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::strip::Axis;
 use hairbrush_models::data::{Split, models_of, training_pool};
 use hairbrush_models::eval::{evaluate, held_out};
 use hairbrush_models::features::{n_pairs, pairs_of_axes, strips_of_axes};
-use hairbrush_models::net::{Config, PAIR_INPUT};
+use hairbrush_models::kernel::Path;
+use hairbrush_models::net::{Config, Model, PAIR_INPUT};
 use hairbrush_models::train::{TrainConfig, init, train};
 use hairbrush_models::weights::{SHIPPED_META, SHIPPED_WEIGHTS, WeightsMeta, load, shipped};
 use hairbrush_models::{ModelError, PairNet};
@@ -151,6 +154,44 @@ fn the_shipped_weights_give_their_recorded_accuracy() {
     let report = evaluate(&net, &db, &check, true).expect("evaluate");
     assert_eq!(report.top1, meta.check.top1, "{report:?}");
     assert_eq!(report.top5, meta.check.top5, "{report:?}");
+}
+
+#[test]
+fn the_shipped_network_gives_the_same_bits_on_every_kernel_path() {
+    // What makes a prediction the same on every CPU: the whole forward of the shipped weights, on
+    // each product kernel this machine runs (the portable one always; AVX2 and AVX-512 where
+    // present), bit for bit.
+    let meta: WeightsMeta = serde_json::from_slice(SHIPPED_META).expect("meta");
+    let vb =
+        VarBuilder::from_buffered_safetensors(SHIPPED_WEIGHTS.to_vec(), DType::F32, &Device::Cpu)
+            .expect("weights");
+    let prepared = Model::new(&meta.config, vb)
+        .and_then(|m| m.prepared())
+        .expect("prepared");
+    let paths = Path::available();
+    eprintln!("kernel paths on this machine: {paths:?}");
+    let frame = HeadFrame::HM08;
+    let mut rng = SplitMix64::new(23);
+    for n in [1usize, 2, 3, 6, 10] {
+        let mut a = axes(n);
+        for p in a.iter_mut().flatten() {
+            *p += Vec3::new(
+                rng.range(-0.2, 0.2),
+                rng.range(-0.2, 0.2),
+                rng.range(-0.2, 0.2),
+            );
+        }
+        let strips = strips_of_axes(&a, &frame);
+        let reference = prepared
+            .logits_on(Path::Portable, &strips)
+            .expect("portable");
+        assert_eq!(reference.len(), meta.config.n_styles());
+        for &path in &paths {
+            let logits = prepared.logits_on(path, &strips).expect("logits");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&logits), bits(&reference), "{path:?}, {n} strips");
+        }
+    }
 }
 
 #[test]
