@@ -85,7 +85,8 @@ pub fn matmul_with(path: Path, x: &[f32], rows: usize, w: &[f32], n: usize) -> V
     assert_eq!(x.len(), rows * k, "x is not rows × k");
     assert_eq!(w.len(), k * n, "w is not k × n");
     let mut out = vec![0.0f32; rows * n];
-    if rows == 0 || n == 0 {
+    if rows == 0 || n == 0 || k == 0 {
+        // Empty sums are 0 (and the kernels never offset a pointer into an empty matrix).
         return out;
     }
     let done = match path {
