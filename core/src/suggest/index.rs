@@ -53,6 +53,45 @@ fn box_distance2(b: &([f32; 9], [f32; 9]), key: &[f32; 9]) -> f32 {
     sum
 }
 
+/// A [`strip_key`] as a point of the key trees. rstar's point for arrays builds every point it
+/// derives (the corner of a box nearest a query, differences) through `[(); N].map`, which the
+/// compiler leaves as a call with a branch per coordinate; written out, the box distances of a
+/// nearest-neighbour search cost a fraction. The same operations in the same order: the same
+/// trees and the same distances, bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeyPoint(pub [f32; 9]);
+
+impl rstar::Point for KeyPoint {
+    type Scalar = f32;
+    const DIMENSIONS: usize = 9;
+
+    #[inline(always)]
+    fn generate(mut generator: impl FnMut(usize) -> f32) -> Self {
+        // Left to right, as rstar's own: generator(0) first.
+        Self([
+            generator(0),
+            generator(1),
+            generator(2),
+            generator(3),
+            generator(4),
+            generator(5),
+            generator(6),
+            generator(7),
+            generator(8),
+        ])
+    }
+
+    #[inline(always)]
+    fn nth(&self, index: usize) -> f32 {
+        self.0[index]
+    }
+
+    #[inline(always)]
+    fn nth_mut(&mut self, index: usize) -> &mut f32 {
+        &mut self.0[index]
+    }
+}
+
 /// One strip of one model in a key tree.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeyedStrip {
@@ -64,17 +103,17 @@ pub struct KeyedStrip {
 }
 
 impl RTreeObject for KeyedStrip {
-    type Envelope = AABB<[f32; 9]>;
+    type Envelope = AABB<KeyPoint>;
     fn envelope(&self) -> Self::Envelope {
-        AABB::from_point(self.key)
+        AABB::from_point(KeyPoint(self.key))
     }
 }
 
 impl PointDistance for KeyedStrip {
-    fn distance_2(&self, point: &[f32; 9]) -> f32 {
+    fn distance_2(&self, point: &KeyPoint) -> f32 {
         self.key
             .iter()
-            .zip(point)
+            .zip(&point.0)
             .map(|(a, b)| (a - b) * (a - b))
             .sum()
     }
@@ -323,7 +362,7 @@ impl PreparedStyle {
         cap: f32,
     ) -> Option<Match> {
         let mut best: Option<Match> = None;
-        for (candidate, key_d2) in tree.nearest_neighbor_iter_with_distance_2(strip_key(query)) {
+        for (candidate, key_d2) in tree.nearest_neighbor_iter_with_distance_2(KeyPoint(strip_key(query))) {
             let key_d = key_d2.sqrt();
             if key_d >= cap || best.is_some_and(|b| key_d > b.distance) {
                 break;
