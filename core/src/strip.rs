@@ -348,15 +348,26 @@ impl Lanes3 {
 /// frame is computed lane by lane).
 pub fn bishop_frames_x4(axes: [&Axis; 4], normal_hints: [Vec3; 4]) -> [[Frame; N_SAMPLES]; 4] {
     let mut out = [[Frame::UNIT; N_SAMPLES]; 4];
+    let [a, b, c, d] = &mut out;
+    bishop_frames_x4_into(axes, normal_hints, [a, b, c, d]);
+    out
+}
+
+/// [`bishop_frames_x4`] written into `out` (e.g. the frames of strips already in place, instead
+/// of a returned array copied there).
+pub fn bishop_frames_x4_into(
+    axes: [&Axis; 4],
+    normal_hints: [Vec3; 4],
+    mut out: [&mut [Frame; N_SAMPLES]; 4],
+) {
     for ((frames, axis), hint) in out.iter_mut().zip(axes).zip(normal_hints) {
         frames[0] = root_frame(axis, hint);
     }
     transport_x4(axes, &mut out);
-    out
 }
 
 /// The transport of [`bishop_frames_x4`] from the root frames already in `out`.
-fn transport_x4(axes: [&Axis; 4], out: &mut [[Frame; N_SAMPLES]; 4]) {
+fn transport_x4(axes: [&Axis; 4], out: &mut [&mut [Frame; N_SAMPLES]; 4]) {
     let points: [Lanes3; N_SAMPLES] =
         std::array::from_fn(|i| Lanes3::gather(axes.map(|axis| axis[i])));
     let mut d = Lanes3::gather(std::array::from_fn(|l| out[l][0].d));
@@ -619,7 +630,10 @@ mod tests {
             };
         }
         let roots = out.map(|frames| frames[0]);
-        transport_x4(refs, &mut out);
+        {
+            let [a, b, c, d] = &mut out;
+            transport_x4(refs, &mut [a, b, c, d]);
+        }
         for ((axis, root), frames) in refs.iter().zip(roots).zip(&out) {
             let mut scalar = [root; N_SAMPLES];
             for i in 1..N_SAMPLES {

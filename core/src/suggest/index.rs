@@ -362,7 +362,9 @@ impl PreparedStyle {
         cap: f32,
     ) -> Option<Match> {
         let mut best: Option<Match> = None;
-        for (candidate, key_d2) in tree.nearest_neighbor_iter_with_distance_2(KeyPoint(strip_key(query))) {
+        for (candidate, key_d2) in
+            tree.nearest_neighbor_iter_with_distance_2(KeyPoint(strip_key(query)))
+        {
             let key_d = key_d2.sqrt();
             if key_d >= cap || best.is_some_and(|b| key_d > b.distance) {
                 break;

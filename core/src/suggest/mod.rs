@@ -20,7 +20,7 @@ use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, mesh_strips};
-use crate::strip::{Axis, N_SAMPLES, Strip, axis_length, bishop_frames_x4};
+use crate::strip::{Axis, Frame, N_SAMPLES, Strip, axis_length, bishop_frames_x4_into};
 pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_styles};
 pub use fit::{Coefficients, FitConfig};
 use glam::Vec3;
@@ -33,12 +33,22 @@ const FRAME_LANES: usize = 4;
 /// [`Strip::from_axis`] of each, in order.
 fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], style: &Style) {
     let infos = batch.map(|(_, j)| &style.strips[j]);
-    let frames = bishop_frames_x4(
-        std::array::from_fn(|l| &batch[l].0),
-        infos.map(|info| info.root_normal),
-    );
-    for (((axis, _), frames), info) in batch.iter().zip(frames).zip(infos) {
-        strips.push(Strip::with_frames(*axis, frames, info.style));
+    let start = strips.len();
+    for ((axis, _), info) in batch.iter().zip(infos) {
+        strips.push(Strip::with_frames(
+            *axis,
+            [Frame::UNIT; N_SAMPLES],
+            info.style,
+        ));
+    }
+    // The frames go straight into the strips (a returned array of four strips' frames was
+    // copied twice on its way there).
+    if let [a, b, c, d] = &mut strips[start..] {
+        bishop_frames_x4_into(
+            [&a.points, &b.points, &c.points, &d.points],
+            infos.map(|info| info.root_normal),
+            [&mut a.frames, &mut b.frames, &mut c.frames, &mut d.frames],
+        );
     }
 }
 
