@@ -112,8 +112,9 @@ pub fn matmul_with(path: Path, x: &[f32], rows: usize, w: &[f32], n: usize) -> V
     out
 }
 
-/// Columns `from..n` of the product, in the documented order.
-#[inline]
+/// Columns `from..n` of the product, in the documented order (inlined into the vector kernels
+/// for their last columns, so compiled with their features there).
+#[inline(always)]
 fn portable_columns(
     x: &[f32],
     rows: usize,
@@ -141,9 +142,9 @@ fn portable_columns(
 mod x86 {
     use std::arch::x86_64::*;
 
-    /// A kernel: `$name(x, rows, k, w, n, out)` fills the columns `0..n / lanes · lanes` of
-    /// `out` and returns how many columns it did; tiles of ≤ `$rows` rows × ≤ 8 vectors, at most
-    /// `$accumulators` vectors in all.
+    /// A kernel: `$name(x, rows, k, w, n, out)` fills `out` and returns how many columns it did
+    /// (all); the columns `0..n / lanes · lanes` in tiles of ≤ `$rows` rows × ≤ 8 vectors, at most
+    /// `$accumulators` vectors in all, the rest one at a time.
     macro_rules! kernel {
         ($name:ident, $tile_fn:ident, $feature:literal, $vec:ty, $lanes:literal, $rows:literal,
          $accumulators:literal,
@@ -162,6 +163,9 @@ mod x86 {
             ) -> usize {
                 debug_assert!(x.len() == rows * k && w.len() == k * n && out.len() == rows * n);
                 let full = n / $lanes * $lanes;
+                // The columns past the last whole vector, here, where the scalar multiply-adds
+                // compile to the FMA instruction (outside they are library calls).
+                super::portable_columns(x, rows, k, w, n, full, out);
                 let (x, w, out) = (x.as_ptr(), w.as_ptr(), out.as_mut_ptr());
                 let mut r0 = 0;
                 while r0 < rows {
@@ -202,7 +206,7 @@ mod x86 {
                     }
                     r0 += rr;
                 }
-                full
+                n
             }
 
             /// R rows × V vectors of outputs, summed over all k in registers.
