@@ -208,13 +208,18 @@ impl DbCache {
         Some(Self { dir, build })
     }
 
-    fn key(&self, seed: u64) -> [u8; 32] {
+    /// SHA-256 of what a file of kind `label` depends on: the layout version, this build, `extra`.
+    fn hash_key(&self, label: &[u8], extra: &[u8]) -> [u8; 32] {
         let mut h = Sha256::new();
-        h.update(b"hairbrush database cache");
+        h.update(label);
         h.update(hairbrush_core::db::cache::FORMAT_VERSION.to_le_bytes());
         h.update(&self.build);
-        h.update(seed.to_le_bytes());
+        h.update(extra);
         h.finalize().into()
+    }
+
+    fn key(&self, seed: u64) -> [u8; 32] {
+        self.hash_key(b"hairbrush database cache", &seed.to_le_bytes())
     }
 
     /// The file of `seed` for this build.
@@ -252,11 +257,7 @@ impl DbCache {
     }
 
     fn head_key(&self) -> [u8; 32] {
-        let mut h = Sha256::new();
-        h.update(b"hairbrush hm08 level set cache");
-        h.update(hairbrush_core::db::cache::FORMAT_VERSION.to_le_bytes());
-        h.update(&self.build);
-        h.finalize().into()
+        self.hash_key(b"hairbrush hm08 level set cache", &[])
     }
 
     /// The file of the default head's level set for this build.
