@@ -11,10 +11,15 @@
 //! by every model of a style), so the scale `s` stretches the strip about its root instead of about
 //! the head centre, and the blended strip stays rooted on the scalp.
 
+use super::params::{self, Params};
 use crate::strip::{Axis, N_SAMPLES};
 use argmin::core::{CostFunction, Error as ArgminError, Executor, Gradient, State};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
+use argmin_math::{
+    ArgminAdd, ArgminDot, ArgminL1Norm, ArgminL2Norm, ArgminMinMax, ArgminMul, ArgminSignum,
+    ArgminSub, ArgminZeroLike,
+};
 use glam::Vec3;
 use std::cell::RefCell;
 
@@ -128,24 +133,52 @@ fn unbounded(value: f64, (lo, hi): (f64, f64)) -> f64 {
 /// The line search asks for the cost and then the gradient at each point it tries, and L-BFGS asks
 /// for the gradient at the point it accepts once more: both come from one evaluation, kept for the
 /// last point (the same operations as apart, so the same bits).
-struct Problem {
+///
+/// `P` is the solver's vector type: [`Params`] on the stack, or `Vec<f64>` for fits with more
+/// values than it holds (the same operations, so the same bits).
+struct Problem<P> {
     gram: Vec<Vec<f64>>,
     g: Vec<f64>,
     h: Vec<f64>,
     c0: f64,
     p: f64,
     q: f64,
-    last: RefCell<Option<Evaluation>>,
+    last: RefCell<Option<Evaluation<P>>>,
 }
 
 /// The cost and gradient at one point.
-struct Evaluation {
-    x: Vec<f64>,
+struct Evaluation<P> {
+    x: P,
     cost: f64,
-    gradient: Vec<f64>,
+    gradient: P,
 }
 
-impl Problem {
+/// What a fit needs of the solver's vector type besides argmin's arithmetic.
+trait FitVector: Clone + AsRef<[f64]> + AsMut<[f64]> {
+    /// `len` zeros; `None` when the type cannot hold that many.
+    fn zeros(len: usize) -> Option<Self>;
+
+    /// The vector of these values.
+    fn from_values(v: &[f64]) -> Option<Self> {
+        let mut out = Self::zeros(v.len())?;
+        out.as_mut().copy_from_slice(v);
+        Some(out)
+    }
+}
+
+impl FitVector for Vec<f64> {
+    fn zeros(len: usize) -> Option<Self> {
+        Some(vec![0.0; len])
+    }
+}
+
+impl FitVector for Params {
+    fn zeros(len: usize) -> Option<Self> {
+        Params::zeros(len)
+    }
+}
+
+impl<P: FitVector> Problem<P> {
     fn new(target: &[[f64; 3]], displacements: &[Vec<[f64; 3]>], mean_rel: &[[f64; 3]]) -> Self {
         let dot = |u: &[[f64; 3]], v: &[[f64; 3]]| -> f64 {
             u.iter()
@@ -168,29 +201,41 @@ impl Problem {
     }
 
     /// The cost and the gradient at `x`, from the last evaluation when it was at `x` (bit for bit).
-    fn evaluate<R>(&self, x: &[f64], pick: impl FnOnce(&Evaluation) -> R) -> R {
+    fn evaluate<R>(&self, x: &P, pick: impl FnOnce(&Evaluation<P>) -> R) -> Result<R, ArgminError> {
         let mut last = self.last.borrow_mut();
+        let values = x.as_ref();
         let same = last.as_ref().is_some_and(|e| {
-            e.x.len() == x.len() && e.x.iter().zip(x).all(|(a, b)| a.to_bits() == b.to_bits())
+            let held = e.x.as_ref();
+            held.len() == values.len()
+                && held
+                    .iter()
+                    .zip(values)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
         });
         if !same {
             *last = None;
         }
-        pick(last.get_or_insert_with(|| {
-            let (cost, gradient) = self.cost_and_gradient(x);
-            Evaluation {
-                x: x.to_vec(),
+        if last.is_none() {
+            let mut gradient = P::zeros(values.len())
+                .ok_or_else(|| ArgminError::msg("too many parameters for the vector type"))?;
+            let cost = self.cost_and_gradient(values, gradient.as_mut());
+            *last = Some(Evaluation {
+                x: x.clone(),
                 cost,
                 gradient,
-            }
-        }))
+            });
+        }
+        match last.as_ref() {
+            Some(e) => Ok(pick(e)),
+            None => Err(ArgminError::msg("no evaluation")),
+        }
     }
 
     /// Equation 6's cost (clamped at zero: rounding can take a perfect fit a hair below it) and its
     /// gradient in the solver's parameters.
-    fn cost_and_gradient(&self, x: &[f64]) -> (f64, Vec<f64>) {
+    /// The gradient is written to `grad` (m + 2 values).
+    fn cost_and_gradient(&self, x: &[f64], grad: &mut [f64]) -> f64 {
         let m = self.g.len();
-        let mut grad = vec![0.0; m + 2];
         let f = with_scratch(m, |alpha, g_alpha, df_dalpha| {
             let (t, s) = self.unpack_into(x, alpha);
             let (ag, ah, aga) = self.terms(alpha, g_alpha);
@@ -210,7 +255,7 @@ impl Problem {
                 + 2.0 * t * s * ah
                 + s * s * self.q
         });
-        (f.max(0.0), grad)
+        f.max(0.0)
     }
 
     fn unpack(&self, x: &[f64]) -> (f64, Vec<f64>, f64) {
@@ -264,19 +309,19 @@ fn with_scratch<R>(m: usize, f: impl FnOnce(&mut [f64], &mut [f64], &mut [f64]) 
     }
 }
 
-impl CostFunction for Problem {
-    type Param = Vec<f64>;
+impl<P: FitVector> CostFunction for Problem<P> {
+    type Param = P;
     type Output = f64;
-    fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
-        Ok(self.evaluate(x, |e| e.cost))
+    fn cost(&self, x: &P) -> Result<f64, ArgminError> {
+        self.evaluate(x, |e| e.cost)
     }
 }
 
-impl Gradient for Problem {
-    type Param = Vec<f64>;
-    type Gradient = Vec<f64>;
-    fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, ArgminError> {
-        Ok(self.evaluate(x, |e| e.gradient.clone()))
+impl<P: FitVector> Gradient for Problem<P> {
+    type Param = P;
+    type Gradient = P;
+    fn gradient(&self, x: &P) -> Result<P, ArgminError> {
+        self.evaluate(x, |e| e.gradient.clone())
     }
 }
 
@@ -303,7 +348,6 @@ pub fn fit_key_strip(
         .map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect())
         .collect();
     let mean_rel: Vec<[f64; 3]> = (1..N_SAMPLES).map(|k| to64(mean[k] - root)).collect();
-    let problem = Problem::new(&target, &displacements, &mean_rel);
     // Start near the matched model (its weight e² times the others'), at unit scales: usually close
     // to the optimum, while every other model stays reachable.
     let mut init = vec![0.0f64; n_models + 2];
@@ -312,42 +356,64 @@ pub fn fit_key_strip(
     if let Some(b) = init.get_mut(1 + start_model.min(n_models - 1)) {
         *b = 2.0;
     }
-    let Ok(solver) = LBFGS::new(MoreThuenteLineSearch::new(), config.memory)
+    let solved = if init.len() <= params::CAPACITY {
+        solve::<Params>(&target, &displacements, &mean_rel, &init, config)
+    } else {
+        solve::<Vec<f64>>(&target, &displacements, &mean_rel, &init, config)
+    };
+    match solved {
+        Some((t, alpha, s)) if alpha.len() == n_models => Coefficients {
+            t: t as f32,
+            alpha: alpha.into_iter().map(|a| a as f32).collect(),
+            s: s as f32,
+        },
+        _ => fallback,
+    }
+}
+
+/// Runs L-BFGS on equation 6 from `init` with vectors of type `P`; returns the best point's
+/// `(t, α, s)`, or `None` when the solver failed or ended on a non-finite point.
+fn solve<P>(
+    target: &[[f64; 3]],
+    displacements: &[Vec<[f64; 3]>],
+    mean_rel: &[[f64; 3]],
+    init: &[f64],
+    config: &FitConfig,
+) -> Option<(f64, Vec<f64>, f64)>
+where
+    P: FitVector
+        + ArgminSub<P, P>
+        + ArgminSub<f64, P>
+        + ArgminAdd<P, P>
+        + ArgminAdd<f64, P>
+        + ArgminDot<P, f64>
+        + ArgminMul<f64, P>
+        + ArgminMul<P, P>
+        + ArgminL1Norm<f64>
+        + ArgminL2Norm<f64>
+        + ArgminSignum
+        + ArgminZeroLike
+        + ArgminMinMax,
+    f64: ArgminMul<P, P>,
+{
+    let problem = Problem::<P>::new(target, displacements, mean_rel);
+    let solver = LBFGS::new(MoreThuenteLineSearch::new(), config.memory)
         .with_tolerance_grad(config.tol_grad)
         .and_then(|s| s.with_tolerance_cost(config.tol_cost))
-    else {
-        return fallback;
-    };
-    let result = Executor::new(problem, solver)
+        .ok()?;
+    let init = P::from_values(init)?;
+    let res = Executor::new(problem, solver)
         .configure(|state| state.param(init).max_iters(config.max_iters))
         .timer(false)
-        .run();
-    match result {
-        Ok(res) => {
-            let state = res.state();
-            let best = state.get_best_param().or(state.get_param());
-            match best {
-                Some(x) if x.iter().all(|v| v.is_finite()) => {
-                    let (t, alpha, s) = res
-                        .problem
-                        .problem
-                        .as_ref()
-                        .map(|p| p.unpack(x))
-                        .unwrap_or((1.0, vec![], 1.0));
-                    if alpha.len() != n_models {
-                        return fallback;
-                    }
-                    Coefficients {
-                        t: t as f32,
-                        alpha: alpha.into_iter().map(|a| a as f32).collect(),
-                        s: s as f32,
-                    }
-                }
-                _ => fallback,
-            }
-        }
-        Err(_) => fallback,
+        .run()
+        .ok()?;
+    let state = res.state();
+    let best = state.get_best_param().or(state.get_param())?;
+    let x = best.as_ref();
+    if !x.iter().all(|v| v.is_finite()) {
+        return None;
     }
+    res.problem.problem.as_ref().map(|p| p.unpack(x))
 }
 
 #[cfg(test)]
@@ -359,6 +425,59 @@ mod tests {
             let u = i as f32 / (N_SAMPLES - 1) as f32;
             Vec3::new(k_bend * u * u, -length * u, 0.2 * u)
         })
+    }
+
+    /// The solver on stack vectors and on argmin's `Vec<f64>` gives the same bits; fits with more
+    /// models than [`Params`] holds go through `Vec<f64>` and still recover their blend.
+    #[test]
+    fn both_vector_types_give_the_same_fit() {
+        for n in [2usize, 5, 12, 13, 20] {
+            let models: Vec<Axis> = (0..n)
+                .map(|k| bent(0.1 * k as f32, 1.0 + 0.05 * k as f32))
+                .collect();
+            let mean: Axis = std::array::from_fn(|i| {
+                models.iter().map(|m| m[i]).fold(Vec3::ZERO, |a, b| a + b) / n as f32
+            });
+            let refs: Vec<&Axis> = models.iter().collect();
+            let mut alpha = vec![0.0; n];
+            alpha[(n - 1) / 2] = 0.6;
+            alpha[n - 1] = 0.4;
+            let truth = Coefficients {
+                t: 1.0,
+                alpha,
+                s: 1.0,
+            };
+            let target = blend(&refs, &mean, Vec3::ZERO, &truth);
+            let to64 = |v: Vec3| [f64::from(v.x), f64::from(v.y), f64::from(v.z)];
+            let t: Vec<[f64; 3]> = (1..N_SAMPLES).map(|k| to64(target[k])).collect();
+            let d: Vec<Vec<[f64; 3]>> = models
+                .iter()
+                .map(|m| (1..N_SAMPLES).map(|k| to64(m[k] - mean[k])).collect())
+                .collect();
+            let b: Vec<[f64; 3]> = (1..N_SAMPLES).map(|k| to64(mean[k])).collect();
+            let mut init = vec![0.0; n + 2];
+            init[1] = 2.0;
+            let config = FitConfig::default();
+            let on_vec = solve::<Vec<f64>>(&t, &d, &b, &init, &config).expect("solved");
+            if n + 2 <= params::CAPACITY {
+                let on_stack = solve::<Params>(&t, &d, &b, &init, &config).expect("solved");
+                let bits = |(t, a, s): &(f64, Vec<f64>, f64)| {
+                    let mut v = vec![t.to_bits(), s.to_bits()];
+                    v.extend(a.iter().map(|x| x.to_bits()));
+                    v
+                };
+                assert_eq!(bits(&on_stack), bits(&on_vec), "{n} models");
+            } else {
+                assert!(solve::<Params>(&t, &d, &b, &init, &config).is_none());
+            }
+            let fit = fit_key_strip(&target, &refs, &mean, Vec3::ZERO, 0, &config);
+            let fitted = blend(&refs, &mean, Vec3::ZERO, &fit);
+            let err = (0..N_SAMPLES)
+                .map(|k| fitted[k].distance(target[k]))
+                .sum::<f32>()
+                / N_SAMPLES as f32;
+            assert!(err < 5e-3, "{n} models: mean error {err}");
+        }
     }
 
     #[test]

@@ -13,6 +13,8 @@ pub struct Occupancy {
     origin: Vec3,
     cell: f32,
     dims: [usize; 3],
+    /// `dims` as floats (exact: a few hundred cells a side).
+    limits: Vec3A,
     values: Vec<f32>,
 }
 
@@ -31,6 +33,11 @@ const NEIGHBOURS: [(i64, i64, i64); 7] = [
     (0, 0, -1),
     (0, 0, 1),
 ];
+
+/// Grid dimensions as the floats [`Occupancy::cell_of`] compares with.
+fn limits_of(dims: [usize; 3]) -> Vec3A {
+    Vec3A::new(dims[0] as f32, dims[1] as f32, dims[2] as f32)
+}
 
 /// Occupancy above which a cell counts as occupied.
 pub const OCCUPIED: f32 = 0.25;
@@ -85,6 +92,7 @@ impl Occupancy {
                 origin: full.origin,
                 cell,
                 dims: [1, 1, 1],
+                limits: Vec3A::ONE,
                 values: vec![0.0],
             };
         }
@@ -95,6 +103,7 @@ impl Occupancy {
             origin: full.origin + Vec3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32) * cell,
             cell,
             dims,
+            limits: limits_of(dims),
             values: vec![0.0; dims[0] * dims[1] * dims[2]],
         };
         for axis in axes {
@@ -113,6 +122,7 @@ impl Occupancy {
             origin,
             cell,
             dims,
+            limits: limits_of(dims),
             values: Vec::new(),
         }
     }
@@ -120,12 +130,15 @@ impl Occupancy {
     fn cell_of(&self, p: Vec3) -> Option<[usize; 3]> {
         // One SIMD division instead of three scalar ones; each lane is the same correctly rounded
         // quotient, so cells are exactly those of `(p - origin) / cell`.
-        let local = Vec3::from(Vec3A::from(p - self.origin) / self.cell);
-        if !local.is_finite() || local.min_element() < 0.0 {
+        let local = Vec3A::from(p - self.origin) / self.cell;
+        // The cell ⌊local⌋ lies in the grid iff 0 ≤ local < dims on every axis (for x ≥ 0 and an
+        // integer d, ⌊x⌋ < d ⟺ x < d; NaN fails both comparisons, ±∞ one): two vector comparisons
+        // instead of finiteness, sign and range tests lane by lane.
+        if !(local.cmpge(Vec3A::ZERO) & local.cmplt(self.limits)).all() {
             return None;
         }
-        let c = [local.x as usize, local.y as usize, local.z as usize];
-        (c[0] < self.dims[0] && c[1] < self.dims[1] && c[2] < self.dims[2]).then_some(c)
+        let c = local.as_uvec3();
+        Some([c.x as usize, c.y as usize, c.z as usize])
     }
 
     fn index(&self, c: [usize; 3]) -> usize {
@@ -211,6 +224,45 @@ mod tests {
     use super::*;
     use crate::rng::SplitMix64;
     use crate::strip::N_SAMPLES;
+
+    /// The vector range test picks exactly the cells of the scalar tests it replaced: finite, no
+    /// coordinate below zero, the truncated cell inside the grid.
+    #[test]
+    fn cells_are_those_of_the_scalar_range_tests() {
+        let grid = Occupancy::around(&HeadFrame::HM08, 0.12 * HeadFrame::HM08.radius);
+        let scalar = |p: Vec3| -> Option<[usize; 3]> {
+            let local = Vec3::from(Vec3A::from(p - grid.origin) / grid.cell);
+            if !local.is_finite() || local.min_element() < 0.0 {
+                return None;
+            }
+            let c = [local.x as usize, local.y as usize, local.z as usize];
+            (c[0] < grid.dims[0] && c[1] < grid.dims[1] && c[2] < grid.dims[2]).then_some(c)
+        };
+        let upper = grid.origin + grid.limits.to_vec3() * grid.cell;
+        let mut probes = vec![
+            grid.origin,
+            grid.origin - Vec3::splat(1e-6),
+            grid.origin - Vec3::X * 1e-3,
+            upper,
+            upper - Vec3::splat(1e-4),
+            Vec3::new(f32::NAN, 0.0, 0.0),
+            Vec3::new(0.0, f32::INFINITY, 0.0),
+            Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+            Vec3::splat(f32::MAX),
+        ];
+        let mut rng = SplitMix64::new(9);
+        for _ in 0..20_000 {
+            let t = Vec3::new(
+                rng.range(-0.1, 1.1),
+                rng.range(-0.1, 1.1),
+                rng.range(-0.1, 1.1),
+            );
+            probes.push(grid.origin + (upper - grid.origin) * t);
+        }
+        for p in probes {
+            assert_eq!(grid.cell_of(p), scalar(p), "{p}");
+        }
+    }
 
     #[test]
     fn the_bounded_grid_agrees_with_the_full_grid() {

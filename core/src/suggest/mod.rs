@@ -13,6 +13,7 @@ pub mod classify;
 pub mod fit;
 pub mod index;
 pub mod merge;
+pub mod params;
 
 use crate::brush::root_fixed_weight;
 use crate::db::Style;
