@@ -11,7 +11,8 @@ use hairbrush_core::import::cards::{CardOptions, cards_to_strips};
 use hairbrush_core::levelset::LevelSet;
 use hairbrush_core::obj::ObjMesh;
 use hairbrush_core::strip::{Strip, axis_length};
-use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_core::suggest::fit::fit_key_strip;
+use hairbrush_core::suggest::{Engine, FitConfig, NearestStripBaseline, SuggestConfig};
 use std::hint::black_box;
 
 fn guides_of(style: &hairbrush_core::db::Style, k: usize) -> Vec<Strip> {
@@ -271,6 +272,42 @@ fn benches(c: &mut Criterion) {
             black_box(s.mesh(engine_n.config.n_cross).expect("mesh"))
         })
     });
+    group.finish();
+
+    // The six key-strip fits of a suggestion (equation 6, L-BFGS), the guides halfway between two
+    // variations: solver vectors on the stack against argmin's `Vec<f64>` (the same fits).
+    let mut group = c.benchmark_group("key_strip_fit");
+    let outer: Vec<usize> = (0..sized.n_strips())
+        .filter(|&i| sized.strips[i].layer == Layer::Outer)
+        .collect();
+    let cases: Vec<_> = (0..6)
+        .map(|g| {
+            let i = outer[g * outer.len() / 6];
+            let models: Vec<&hairbrush_core::strip::Axis> =
+                sized.models.iter().map(|m| &m[i]).collect();
+            let mean: hairbrush_core::strip::Axis = std::array::from_fn(|k| {
+                models
+                    .iter()
+                    .map(|m| m[k])
+                    .sum::<hairbrush_core::glam::Vec3>()
+                    / models.len() as f32
+            });
+            (axes[i], models, mean, sized.strips[i].root)
+        })
+        .collect();
+    for (name, stack_vectors) in [("stack", true), ("vec", false)] {
+        let config = FitConfig {
+            stack_vectors,
+            ..FitConfig::default()
+        };
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                for (guide, models, mean, root) in &cases {
+                    black_box(fit_key_strip(guide, models, mean, *root, 3, &config));
+                }
+            })
+        });
+    }
     group.finish();
 
     let mut group = c.benchmark_group("suggest");

@@ -60,6 +60,10 @@ pub struct FitConfig {
     pub tol_grad: f64,
     /// Relative cost-change tolerance.
     pub tol_cost: f64,
+    /// Solver vectors on the stack ([`Params`]) when the fit has few enough values; `false` always
+    /// uses argmin's `Vec<f64>`. The same fit bit for bit either way: this only exists to compare
+    /// the two (`cargo bench -p hairbrush-core --bench pipeline -- key_strip_fit`).
+    pub stack_vectors: bool,
 }
 
 impl Default for FitConfig {
@@ -69,6 +73,7 @@ impl Default for FitConfig {
             memory: 7,
             tol_grad: 1e-7,
             tol_cost: 1e-10,
+            stack_vectors: true,
         }
     }
 }
@@ -356,7 +361,7 @@ pub fn fit_key_strip(
     if let Some(b) = init.get_mut(1 + start_model.min(n_models - 1)) {
         *b = 2.0;
     }
-    let solved = if init.len() <= params::CAPACITY {
+    let solved = if config.stack_vectors && init.len() <= params::CAPACITY {
         solve::<Params>(&target, &displacements, &mean_rel, &init, config)
     } else {
         solve::<Vec<f64>>(&target, &displacements, &mean_rel, &init, config)
