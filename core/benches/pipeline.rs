@@ -286,11 +286,7 @@ fn benches(c: &mut Criterion) {
             let models: Vec<&hairbrush_core::strip::Axis> =
                 sized.models.iter().map(|m| &m[i]).collect();
             let mean: hairbrush_core::strip::Axis = std::array::from_fn(|k| {
-                models
-                    .iter()
-                    .map(|m| m[k])
-                    .sum::<hairbrush_core::glam::Vec3>()
-                    / models.len() as f32
+                models.iter().map(|m| m[k]).sum::<glam::Vec3>() / models.len() as f32
             });
             (axes[i], models, mean, sized.strips[i].root)
         })
