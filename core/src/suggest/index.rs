@@ -159,6 +159,10 @@ pub struct PreparedStyle {
     /// the paper precomputes them after database construction; computing a row when first needed
     /// gives the same numbers without paying for rows no guide ever uses.
     mean_distance_rows: Vec<OnceLock<Vec<f32>>>,
+    /// Every model's axis of each strip side by side (`[strip][model]`), made the first time the
+    /// style is fitted: blending strip j then reads one contiguous block instead of one axis from
+    /// each model's array (a dozen streams through memory, each crossing a page every few strips).
+    by_strip: OnceLock<Vec<Axis>>,
 }
 
 impl PreparedStyle {
@@ -246,7 +250,19 @@ impl PreparedStyle {
             style_box,
             model_keys,
             mean_distance_rows: (0..n).map(|_| OnceLock::new()).collect(),
+            by_strip: OnceLock::new(),
         }
+    }
+
+    /// The axes of strip `j` in every model of `style` (this prepared style's), in model order.
+    pub fn strip_models<'a>(&'a self, style: &'a Style, j: usize) -> &'a [Axis] {
+        let n_models = style.models.len();
+        let all = self.by_strip.get_or_init(|| {
+            (0..style.n_strips())
+                .flat_map(|i| style.models.iter().map(move |m| m[i]))
+                .collect()
+        });
+        all.get(j * n_models..(j + 1) * n_models).unwrap_or(&[])
     }
 
     /// d_SM from the mean shape of basis `i` to every mean shape of the style.

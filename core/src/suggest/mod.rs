@@ -328,7 +328,7 @@ impl<'a> Engine<'a> {
         let mut refs: Vec<&Axis> = Vec::with_capacity(n_models);
         let mut blend_strip = |j: usize, c: &Coefficients| -> Axis {
             refs.clear();
-            refs.extend(style.models.iter().map(|m| &m[j]));
+            refs.extend(prepared.strip_models(style, j));
             fit::blend(&refs, &prepared.means[j], style.strips[j].root, c)
         };
         let displacements: Vec<[Vec3; N_SAMPLES]> = key_fits
