@@ -258,9 +258,11 @@ impl PreparedStyle {
     pub fn strip_models<'a>(&'a self, style: &'a Style, j: usize) -> &'a [Axis] {
         let n_models = style.models.len();
         let all = self.by_strip.get_or_init(|| {
-            (0..style.n_strips())
-                .flat_map(|i| style.models.iter().map(move |m| m[i]))
-                .collect()
+            let mut all = Vec::with_capacity(style.n_strips() * n_models);
+            for i in 0..style.n_strips() {
+                all.extend(style.models.iter().map(|m| m[i]));
+            }
+            all
         });
         all.get(j * n_models..(j + 1) * n_models).unwrap_or(&[])
     }
