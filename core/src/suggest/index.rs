@@ -254,8 +254,9 @@ impl PreparedStyle {
         }
     }
 
-    /// The axes of strip `j` in every model of `style` (this prepared style's), in model order.
-    pub fn strip_models<'a>(&'a self, style: &'a Style, j: usize) -> &'a [Axis] {
+    /// The axes of strip `j` in every model of `style`, in model order. `style` must be the style
+    /// this was prepared from (the copy is made from the first one given): crate-private for that.
+    pub(crate) fn strip_models<'a>(&'a self, style: &'a Style, j: usize) -> &'a [Axis] {
         let n_models = style.models.len();
         let all = self.by_strip.get_or_init(|| {
             let mut all = Vec::with_capacity(style.n_strips() * n_models);

@@ -2,7 +2,9 @@
 //!
 //! argmin's vector arithmetic for `Vec<f64>` allocates a new vector for every operation (a dozen
 //! per iteration, plus the clones its state keeps of the parameters and gradients): for a fit of
-//! 13 values that was a quarter of the solver's instructions. [`Params`] holds up to [`CAPACITY`]
+//! 13 values, allocating and freeing was about a quarter of the solver's instructions (the fits
+//! take ~15 % fewer on the stack: argmin moves its state by value, and a larger vector type makes
+//! those moves dearer, so part of the saving goes back). [`Params`] holds up to [`CAPACITY`]
 //! values inline and is `Copy`; each operation is the one of argmin's `Vec<f64>` implementation, on
 //! the same values in the same order (sums folded from the first element), so a fit gives the same
 //! bits with either type. Fits with more parameters use `Vec<f64>`.
