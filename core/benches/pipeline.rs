@@ -15,13 +15,18 @@ use hairbrush_core::suggest::fit::fit_key_strip;
 use hairbrush_core::suggest::{Engine, FitConfig, NearestStripBaseline, SuggestConfig};
 use std::hint::black_box;
 
-fn guides_of(style: &hairbrush_core::db::Style, k: usize) -> Vec<Strip> {
+/// `k` outer strips of `style` spread evenly through its outer layer (where the guides lie).
+fn spread_outer_strips(style: &hairbrush_core::db::Style, k: usize) -> Vec<usize> {
     let outer: Vec<usize> = (0..style.n_strips())
         .filter(|&i| style.strips[i].layer == Layer::Outer)
         .collect();
-    (0..k)
-        .map(|g| {
-            let i = outer[g * outer.len() / k];
+    (0..k).map(|g| outer[g * outer.len() / k]).collect()
+}
+
+fn guides_of(style: &hairbrush_core::db::Style, k: usize) -> Vec<Strip> {
+    spread_outer_strips(style, k)
+        .into_iter()
+        .map(|i| {
             Strip::from_axis(
                 style.models[3][i],
                 style.strips[i].style,
@@ -277,18 +282,13 @@ fn benches(c: &mut Criterion) {
     // The six key-strip fits of a suggestion (equation 6, L-BFGS), the guides halfway between two
     // variations: solver vectors on the stack against argmin's `Vec<f64>` (the same fits).
     let mut group = c.benchmark_group("key_strip_fit");
-    let outer: Vec<usize> = (0..sized.n_strips())
-        .filter(|&i| sized.strips[i].layer == Layer::Outer)
-        .collect();
-    let cases: Vec<_> = (0..6)
-        .map(|g| {
-            let i = outer[g * outer.len() / 6];
+    let prepared = &engine_n.index.styles[style_index];
+    let cases: Vec<_> = spread_outer_strips(sized, 6)
+        .into_iter()
+        .map(|i| {
             let models: Vec<&hairbrush_core::strip::Axis> =
                 sized.models.iter().map(|m| &m[i]).collect();
-            let mean: hairbrush_core::strip::Axis = std::array::from_fn(|k| {
-                models.iter().map(|m| m[k]).sum::<glam::Vec3>() / models.len() as f32
-            });
-            (axes[i], models, mean, sized.strips[i].root)
+            (axes[i], models, &prepared.means[i], sized.strips[i].root)
         })
         .collect();
     for (name, stack_vectors) in [("stack", true), ("vec", false)] {

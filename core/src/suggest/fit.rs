@@ -209,31 +209,25 @@ impl<P: FitVector> Problem<P> {
     fn evaluate<R>(&self, x: &P, pick: impl FnOnce(&Evaluation<P>) -> R) -> Result<R, ArgminError> {
         let mut last = self.last.borrow_mut();
         let values = x.as_ref();
-        let same = last.as_ref().is_some_and(|e| {
+        let same = |e: &&Evaluation<P>| {
             let held = e.x.as_ref();
             held.len() == values.len()
                 && held
                     .iter()
                     .zip(values)
                     .all(|(a, b)| a.to_bits() == b.to_bits())
-        });
-        if !same {
-            *last = None;
+        };
+        if let Some(e) = last.as_ref().filter(same) {
+            return Ok(pick(e));
         }
-        if last.is_none() {
-            let mut gradient = P::zeros(values.len())
-                .ok_or_else(|| ArgminError::msg("too many parameters for the vector type"))?;
-            let cost = self.cost_and_gradient(values, gradient.as_mut());
-            *last = Some(Evaluation {
-                x: x.clone(),
-                cost,
-                gradient,
-            });
-        }
-        match last.as_ref() {
-            Some(e) => Ok(pick(e)),
-            None => Err(ArgminError::msg("no evaluation")),
-        }
+        let mut gradient = P::zeros(values.len())
+            .ok_or_else(|| ArgminError::msg("too many parameters for the vector type"))?;
+        let cost = self.cost_and_gradient(values, gradient.as_mut());
+        Ok(pick(last.insert(Evaluation {
+            x: x.clone(),
+            cost,
+            gradient,
+        })))
     }
 
     /// Equation 6's cost (clamped at zero: rounding can take a perfect fit a hair below it) and its
