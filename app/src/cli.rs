@@ -237,20 +237,14 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
             // database is generated.
             let file = crate::suggest::read_guides(&guides)?;
             let world = World::load(seed)?;
-            let network;
-            let chosen: &dyn hairbrush_core::suggest::StyleClassifier = if classifier == "network" {
-                network = crate::models_cmd::load_net(None)?.0;
-                &network
-            } else {
-                &hairbrush_core::suggest::NearestStripBaseline
-            };
+            let chosen = crate::models_cmd::classifier_named(&classifier)?;
             crate::suggest::run_suggest(
                 &world,
                 &file,
                 style.as_deref(),
                 out.as_deref(),
                 json,
-                chosen,
+                chosen.as_ref(),
             )
         }
         Command::Bench { what } => match what {
@@ -266,21 +260,15 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
                     anyhow::bail!("--strips must be 1..=20000 and --guides 1..=64");
                 }
                 let world = World::load(DEFAULT_SEED)?;
-                let network;
-                let chosen: &dyn hairbrush_core::suggest::StyleClassifier =
-                    if classifier == "network" {
-                        network = crate::models_cmd::load_net(None)?.0;
-                        &network
-                    } else {
-                        &hairbrush_core::suggest::NearestStripBaseline
-                    };
+                let chosen = crate::models_cmd::classifier_named(&classifier)?;
                 let bench = crate::suggest::BenchSpec {
                     n_strips: strips,
                     n_guides: guides,
                     runs,
                     with_accepted: accepted == "half",
                 };
-                let report = crate::suggest::run_bench(&world.head, &world.db, &bench, chosen)?;
+                let report =
+                    crate::suggest::run_bench(&world.head, &world.db, &bench, chosen.as_ref())?;
                 if as_json {
                     println!("{}", serde_json::to_string(&report)?);
                 } else {

@@ -48,6 +48,10 @@ pub struct TrainArgs {
     /// Label smoothing of the cross-entropy (0: none).
     #[arg(long, default_value_t = TrainConfig::default().label_smoothing)]
     pub label_smoothing: f64,
+    /// Relative weights of the strip counts 1, 2, …, 10 of a training batch, ten integers
+    /// separated by commas (default 3,3,3,1,1,1,1,1,1,1; all 1 draws the count uniformly).
+    #[arg(long, value_delimiter = ',')]
+    pub count_weights: Option<Vec<u32>>,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -91,6 +95,16 @@ pub fn load_net(weights: Option<&Path>) -> Result<(PairNet, WeightsMeta)> {
     }
 }
 
+/// The classifier a `--classifier` flag names: `network` (the shipped strip-pair network) or
+/// `baseline` (the nearest-strip ranking).
+pub fn classifier_named(name: &str) -> Result<Box<dyn hairbrush_core::suggest::StyleClassifier>> {
+    match name {
+        "network" => Ok(Box::new(load_net(None)?.0)),
+        "baseline" => Ok(Box::new(hairbrush_core::suggest::NearestStripBaseline)),
+        other => bail!("unknown classifier {other:?} (network or baseline)"),
+    }
+}
+
 /// Runs `train`.
 pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(1..=1000).contains(&args.epochs) {
@@ -111,6 +125,21 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(0.0..0.5).contains(&args.label_smoothing) {
         bail!("--label-smoothing must be 0..0.5");
     }
+    let count_weights: [u32; 10] = match &args.count_weights {
+        None => TrainConfig::default().count_weights,
+        Some(w) => {
+            let w: [u32; 10] = w.as_slice().try_into().map_err(|_| {
+                anyhow::anyhow!(
+                    "--count-weights takes ten weights (counts 1 to 10), got {}",
+                    w.len()
+                )
+            })?;
+            if w.iter().all(|&x| x == 0) || w.iter().any(|&x| x > 1000) {
+                bail!("--count-weights must be 0..=1000 each, not all 0");
+            }
+            w
+        }
+    };
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -124,6 +153,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         whiten_floor: (args.whiten_floor > 0.0).then_some(args.whiten_floor),
         learning_rate: args.learning_rate,
         label_smoothing: args.label_smoothing,
+        count_weights,
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -183,6 +213,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         whiten_floor: settings.whiten_floor,
         learning_rate: Some(settings.learning_rate),
         label_smoothing: (settings.label_smoothing > 0.0).then_some(settings.label_smoothing),
+        count_weights: Some(settings.count_weights.to_vec()),
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,

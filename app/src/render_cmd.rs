@@ -7,7 +7,7 @@ use hairbrush_core::db::{Curl, Database};
 use hairbrush_core::glam::Vec3;
 use hairbrush_core::head::Head;
 use hairbrush_core::strip::Strip;
-use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_core::suggest::{Engine, SuggestConfig};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -35,6 +35,10 @@ pub struct RenderArgs {
     /// Guides file: draws the guides in green and their suggestion as a hint.
     #[arg(long)]
     pub guides: Option<PathBuf>,
+    /// With `--guides`, which classifier picks the suggested style: the shipped strip-pair network
+    /// (what `suggest` uses) or the nearest-strip baseline.
+    #[arg(long, default_value = "network", value_parser = ["network", "baseline"])]
+    pub classifier: String,
     /// Render N views around the head into the directory given by --out.
     #[arg(long)]
     pub turntable: Option<usize>,
@@ -98,7 +102,8 @@ pub fn run(args: &RenderArgs) -> Result<()> {
             let db = crate::context::World::load(args.seed)?.db;
             let strips = file.strips(&head)?;
             let engine = Engine::new(&head, &db, SuggestConfig::default());
-            let s = engine.suggest(&strips, &[], &NearestStripBaseline, args.style.as_deref())?;
+            let classifier = crate::models_cmd::classifier_named(&args.classifier)?;
+            let s = engine.suggest(&strips, &[], classifier.as_ref(), args.style.as_deref())?;
             eprintln!("suggested {} ({} strips)", s.style_id, s.strips.len());
             (Vec::new(), s.strips, strips)
         } else if let Some(id) = args.style.as_deref() {

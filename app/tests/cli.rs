@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 mod common;
-use common::{hairbrush, temp_dir};
+use common::{hairbrush, hairbrush_ok, temp_dir};
 
 #[path = "../../tests/src/gltf.rs"]
 mod gltf;
@@ -475,4 +475,42 @@ fn render_writes_pngs_and_turntables() {
         &png.to_string_lossy(),
     ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--hint-opacity"));
+}
+
+#[test]
+fn render_with_guides_shows_the_style_suggest_picks() {
+    let dir = temp_dir("render-guides");
+    let png = dir.join("suggested.png");
+    let guides = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/docs/guides/guides-ponytail.json"
+    );
+    for classifier in ["network", "baseline"] {
+        let out = hairbrush_ok(&[
+            "suggest",
+            "--guides",
+            guides,
+            "--classifier",
+            classifier,
+            "--json",
+        ]);
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        let style = report["style"].as_str().expect("style").to_string();
+        let out = hairbrush_ok(&[
+            "render",
+            "--guides",
+            guides,
+            "--classifier",
+            classifier,
+            "--size",
+            "64",
+            "--out",
+            &png.to_string_lossy(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(&format!("suggested {style} (")),
+            "{classifier}: suggest picked {style}, render said {stderr}"
+        );
+    }
 }

@@ -68,6 +68,11 @@ fn a_short_training_run_writes_weights_that_load() {
     assert_eq!(meta["steps"], 10);
     assert_eq!(meta["weights_sha256"].as_str().map(str::len), Some(64));
     assert_eq!(meta["database_digest"].as_str().map(str::len), Some(64));
+    assert_eq!(
+        meta["count_weights"].as_array().map(Vec::len),
+        Some(10),
+        "the strip counts' weights are recorded"
+    );
     // Training is deterministic: the same seed gives the same weights, byte for byte.
     let again = dir.join("again.safetensors");
     let out = hairbrush(&[&short[..], &["--out", again.to_string_lossy().as_ref()]].concat());
@@ -104,6 +109,12 @@ fn a_short_training_run_writes_weights_that_load() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--steps-per-epoch"), "{stderr}");
+    for bad in ["1,2,3", "0,0,0,0,0,0,0,0,0,0", "1,1,1,1,1,1,1,1,1,1,1"] {
+        let out = hairbrush(&["train", "--count-weights", bad, "--out", &w]);
+        assert!(!out.status.success(), "{bad} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("--count-weights"), "{bad}: {stderr}");
+    }
 }
 
 #[test]

@@ -42,6 +42,12 @@ pub struct TrainConfig {
     /// Label smoothing ε of the cross-entropy: the target puts 1 − ε on the label and spreads ε
     /// over every style (0 = plain cross-entropy).
     pub label_smoothing: f64,
+    /// Relative weights of the strip counts 1..=10 of a batch. The default, 3 for one to three
+    /// strips and 1 for the others, gives the first strokes of a drawing (where a suggestion has
+    /// the least to go on, and which the held-out set weighs as three of its five counts) 56 % of
+    /// the batches instead of the 30 % of a uniform draw. The draw is one `below(sum)` per batch,
+    /// so uniform weights (all 1) give the very stream of counts of `below(10)`.
+    pub count_weights: [u32; 10],
 }
 
 impl Default for TrainConfig {
@@ -57,6 +63,7 @@ impl Default for TrainConfig {
             whiten_floor: Some(1e-2),
             whiten_samples: 20_000,
             label_smoothing: 0.0,
+            count_weights: [3, 3, 3, 1, 1, 1, 1, 1, 1, 1],
         }
     }
 }
@@ -119,6 +126,22 @@ pub fn init(config: &Config, seed: u64) -> Result<(VarMap, Model)> {
     Ok((varmap, model))
 }
 
+/// A strip count 1..=10 drawn with `weights` (their sum must be positive; all zero draws 1).
+pub fn draw_count(weights: &[u32; 10], rng: &mut SplitMix64) -> usize {
+    let total: u32 = weights.iter().sum();
+    if total == 0 {
+        return 1;
+    }
+    let mut at = rng.below(total as usize) as u32;
+    for (k, &w) in weights.iter().enumerate() {
+        if at < w {
+            return k + 1;
+        }
+        at -= w;
+    }
+    weights.len()
+}
+
 /// Trains a network on `db`; `progress` is called after every step.
 pub fn train(
     db: &Database,
@@ -171,7 +194,7 @@ pub fn train(
             settings.learning_rate * (2.0 * (1.0 - progress_fraction)).max(0.02)
         };
         optimizer.set_learning_rate(lr);
-        let n_strips = 1 + rng.below(10);
+        let n_strips = draw_count(&settings.count_weights, &mut rng);
         let mut rows = Vec::with_capacity(settings.batch * n_strips * PAIR_INPUT / 2);
         let mut labels = Vec::with_capacity(settings.batch);
         for _ in 0..settings.batch {
@@ -223,6 +246,29 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn uniform_count_weights_draw_the_stream_of_below_ten_and_others_follow_their_weights() {
+        let (mut a, mut b) = (SplitMix64::new(9), SplitMix64::new(9));
+        for _ in 0..1000 {
+            assert_eq!(draw_count(&[1; 10], &mut a), 1 + b.below(10));
+        }
+        let weights = [3, 3, 3, 1, 1, 1, 0, 1, 1, 1];
+        let mut seen = [0usize; 10];
+        let mut rng = SplitMix64::new(4);
+        for _ in 0..15_000 {
+            seen[draw_count(&weights, &mut rng) - 1] += 1;
+        }
+        assert_eq!(seen[6], 0, "a zero weight is never drawn");
+        for (k, &w) in weights.iter().enumerate() {
+            let want = 15_000.0 * f64::from(w) / 15.0;
+            assert!(
+                (seen[k] as f64 - want).abs() < 0.1 * want + 1.0,
+                "{k}: {seen:?}"
+            );
+        }
+        assert_eq!(draw_count(&[0; 10], &mut rng), 1);
+    }
 
     #[test]
     fn smoothed_cross_entropy_is_the_plain_one_at_zero_and_matches_a_hand_computation() {

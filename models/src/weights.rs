@@ -60,6 +60,10 @@ pub struct WeightsMeta {
     /// Label smoothing of the loss (absent when none, and in files from before it existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_smoothing: Option<f64>,
+    /// Relative weights of the strip counts 1..=10 of training batches (absent in files from before
+    /// they existed, which drew the counts uniformly).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count_weights: Option<Vec<u32>>,
     /// Wall-clock training time (s).
     pub train_seconds: f64,
     /// Accuracy on the check set.

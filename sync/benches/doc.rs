@@ -2,23 +2,12 @@
 //! (parse, automerge apply, patches, op decode), on documents of growing size.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use hairbrush_core::glam::Vec3;
-use hairbrush_core::session::{ActorId, Op, OpBody, OpMaker};
+use hairbrush_core::session::{ActorId, OpMaker};
 use hairbrush_sync::{SessionDoc, parse_changes};
 use std::hint::black_box;
 
-fn stroke_op(maker: &mut OpMaker, user: &str, k: u32) -> Op {
-    let points = (0..20)
-        .map(|i| {
-            Vec3::new(
-                k as f32 * 0.001,
-                8.0 - i as f32 * 0.05,
-                0.5 + i as f32 * 0.01,
-            )
-        })
-        .collect();
-    maker.op(user, u64::from(k), OpBody::free_guide(points))
-}
+mod common;
+use common::stroke_op;
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("replica_per_op");

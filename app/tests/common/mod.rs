@@ -25,6 +25,18 @@ pub fn hairbrush(args: &[&str]) -> Output {
         .expect("the hairbrush binary runs")
 }
 
+/// Runs the binary with `args` and fails the test, showing its stderr, unless it succeeds.
+pub fn hairbrush_ok(args: &[&str]) -> Output {
+    let out = hairbrush(args);
+    assert!(
+        out.status.success(),
+        "hairbrush {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// An empty scratch directory for one test (per process, so parallel runs do not collide).
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("hairbrush-test-{name}-{}", std::process::id()));
