@@ -126,18 +126,18 @@ pub fn init(config: &Config, seed: u64) -> Result<(VarMap, Model)> {
     Ok((varmap, model))
 }
 
-/// A strip count 1..=10 drawn with `weights` (their sum must be positive; all zero draws 1).
+/// A strip count 1..=10 drawn with `weights` (all zero draws 1).
 pub fn draw_count(weights: &[u32; 10], rng: &mut SplitMix64) -> usize {
-    let total: u32 = weights.iter().sum();
+    let total: u64 = weights.iter().map(|&w| u64::from(w)).sum();
     if total == 0 {
         return 1;
     }
-    let mut at = rng.below(total as usize) as u32;
+    let mut at = rng.below(usize::try_from(total).unwrap_or(usize::MAX)) as u64;
     for (k, &w) in weights.iter().enumerate() {
-        if at < w {
+        if at < u64::from(w) {
             return k + 1;
         }
-        at -= w;
+        at -= u64::from(w);
     }
     weights.len()
 }
@@ -268,6 +268,10 @@ mod tests {
             );
         }
         assert_eq!(draw_count(&[0; 10], &mut rng), 1);
+        // Weights whose sum overflows 32 bits.
+        let huge = [u32::MAX, 0, 0, 0, 0, 0, 0, 0, 0, u32::MAX];
+        let counts: Vec<usize> = (0..100).map(|_| draw_count(&huge, &mut rng)).collect();
+        assert!(counts.iter().all(|&c| c == 1 || c == 10) && counts.contains(&10));
     }
 
     #[test]
