@@ -52,6 +52,10 @@ pub struct TrainArgs {
     /// separated by commas (default 3,3,3,1,1,1,1,1,1,1; all 1 draws the count uniformly).
     #[arg(long, value_delimiter = ',')]
     pub count_weights: Option<Vec<u32>>,
+    /// Average the weights of this fraction of the last steps into the network (0: the last
+    /// step's weights).
+    #[arg(long, default_value_t = TrainConfig::default().average_last)]
+    pub average_last: f64,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -140,6 +144,9 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
             w
         }
     };
+    if !(0.0..=1.0).contains(&args.average_last) {
+        bail!("--average-last must be 0..=1");
+    }
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -154,6 +161,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         learning_rate: args.learning_rate,
         label_smoothing: args.label_smoothing,
         count_weights,
+        average_last: args.average_last,
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -214,6 +222,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         learning_rate: Some(settings.learning_rate),
         label_smoothing: (settings.label_smoothing > 0.0).then_some(settings.label_smoothing),
         count_weights: Some(settings.count_weights.to_vec()),
+        average_last: (settings.average_last > 0.0).then_some(settings.average_last),
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,

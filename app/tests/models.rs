@@ -85,6 +85,30 @@ fn a_short_training_run_writes_weights_that_load() {
         std::fs::read(&again).expect("again"),
         std::fs::read(&weights).expect("weights")
     );
+    // Averaging over the last step alone (a fraction that rounds up to one of the ten) is the
+    // plain network.
+    let last_only = dir.join("last-only.safetensors");
+    let out = hairbrush(
+        &[
+            &short[..],
+            &[
+                "--average-last",
+                "0.01",
+                "--out",
+                last_only.to_string_lossy().as_ref(),
+            ],
+        ]
+        .concat(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&last_only).expect("last-only"),
+        std::fs::read(&weights).expect("weights")
+    );
     let report = json_of(&hairbrush(&[
         "eval",
         "--weights",
@@ -109,6 +133,8 @@ fn a_short_training_run_writes_weights_that_load() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--steps-per-epoch"), "{stderr}");
+    let out = hairbrush(&["train", "--average-last", "1.5", "--out", &w]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--average-last"));
     for bad in ["1,2,3", "0,0,0,0,0,0,0,0,0,0", "1,1,1,1,1,1,1,1,1,1,1"] {
         let out = hairbrush(&["train", "--count-weights", bad, "--out", &w]);
         assert!(!out.status.success(), "{bad} accepted");

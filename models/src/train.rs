@@ -14,6 +14,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use hairbrush_core::db::Database;
 use hairbrush_core::head::Head;
 use hairbrush_core::rng::SplitMix64;
+use std::collections::BTreeMap;
 
 /// Training settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,6 +49,9 @@ pub struct TrainConfig {
     /// the batches instead of the 30 % of a uniform draw. The draw is one `below(sum)` per batch,
     /// so uniform weights (all 1) give the very stream of counts of `below(10)`.
     pub count_weights: [u32; 10],
+    /// Fraction of the last steps whose weights are averaged into the returned network (0: the
+    /// last step's weights).
+    pub average_last: f64,
 }
 
 impl Default for TrainConfig {
@@ -64,6 +68,7 @@ impl Default for TrainConfig {
             whiten_samples: 20_000,
             label_smoothing: 0.0,
             count_weights: [3, 3, 3, 1, 1, 1, 1, 1, 1, 1],
+            average_last: 0.0,
         }
     }
 }
@@ -185,6 +190,15 @@ pub fn train(
     };
     let mut rng = SplitMix64::new(settings.seed ^ 0xda7a_0002);
     let total = settings.epochs * settings.steps_per_epoch;
+    // The running mean of every weight over the last steps (by name: a deterministic order).
+    let average_from = if settings.average_last > 0.0 {
+        let kept = (settings.average_last.min(1.0) * total as f64).ceil() as usize;
+        total.saturating_sub(kept.max(1))
+    } else {
+        usize::MAX
+    };
+    let mut averages: BTreeMap<String, Tensor> = BTreeMap::new();
+    let mut n_averaged = 0usize;
     for step in 0..total {
         // Linear decay over the second half.
         let progress_fraction = step as f64 / total.max(1) as f64;
@@ -223,6 +237,24 @@ pub fn train(
         let logits = model.forward_strip_batch(&strips)?;
         let loss = smoothed_cross_entropy(&logits, &targets, settings.label_smoothing)?;
         optimizer.backward_step(&loss)?;
+        if step >= average_from {
+            n_averaged += 1;
+            let data = varmap
+                .data()
+                .lock()
+                .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+            for (name, var) in data.iter() {
+                let w = var.as_tensor();
+                match averages.get_mut(name) {
+                    None => {
+                        averages.insert(name.clone(), w.copy()?);
+                    }
+                    Some(avg) => {
+                        *avg = (&*avg + ((w - &*avg)? / n_averaged as f64)?)?;
+                    }
+                }
+            }
+        }
         let predicted = logits.argmax(D::Minus1)?;
         let correct = predicted
             .eq(&targets)?
@@ -236,6 +268,17 @@ pub fn train(
             loss: loss.to_scalar::<f32>()?,
             accuracy: correct,
         });
+    }
+    if !averages.is_empty() {
+        let data = varmap
+            .data()
+            .lock()
+            .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+        for (name, avg) in &averages {
+            if let Some(var) = data.get(name) {
+                var.set(avg)?;
+            }
+        }
     }
     if let Some(w) = &whitening {
         w.fold_into(&varmap)?;

@@ -64,6 +64,9 @@ pub struct WeightsMeta {
     /// they existed, which drew the counts uniformly).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub count_weights: Option<Vec<u32>>,
+    /// Fraction of the last training steps averaged into the weights (absent when none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub average_last: Option<f64>,
     /// Wall-clock training time (s).
     pub train_seconds: f64,
     /// Accuracy on the check set.
