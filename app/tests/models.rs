@@ -4,7 +4,7 @@
 //! classifier it used.
 
 mod common;
-use common::{hairbrush, temp_dir};
+use common::{hairbrush, hairbrush_ok, temp_dir};
 
 fn json_of(out: &std::process::Output) -> serde_json::Value {
     assert!(
@@ -88,7 +88,7 @@ fn a_short_training_run_writes_weights_that_load() {
     // Averaging over the last step alone (a fraction that rounds up to one of the ten) is the
     // plain network.
     let last_only = dir.join("last-only.safetensors");
-    let out = hairbrush(
+    hairbrush_ok(
         &[
             &short[..],
             &[
@@ -99,11 +99,6 @@ fn a_short_training_run_writes_weights_that_load() {
             ],
         ]
         .concat(),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(
         std::fs::read(&last_only).expect("last-only"),

@@ -100,15 +100,22 @@ fn smoothed_cross_entropy(logits: &Tensor, targets: &Tensor, epsilon: f64) -> Re
     Ok(((nll * (1.0 - epsilon))? + (uniform * epsilon)?)?)
 }
 
+/// The variables of `varmap`, locked (by name; iterate in sorted order where order matters).
+pub(crate) fn vars_of(
+    varmap: &VarMap,
+) -> Result<std::sync::MutexGuard<'_, std::collections::HashMap<String, candle_core::Var>>> {
+    varmap
+        .data()
+        .lock()
+        .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))
+}
+
 /// A fresh network with weights drawn from `seed` (uniform ±1/√fan_in, as PyTorch's default).
 pub fn init(config: &Config, seed: u64) -> Result<(VarMap, Model)> {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let model = Model::new(config, vb)?;
-    let data = varmap
-        .data()
-        .lock()
-        .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+    let data = vars_of(&varmap)?;
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
     let mut rng = SplitMix64::new(seed ^ 0x1a17_0001);
@@ -239,10 +246,7 @@ pub fn train(
         optimizer.backward_step(&loss)?;
         if step >= average_from {
             n_averaged += 1;
-            let data = varmap
-                .data()
-                .lock()
-                .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+            let data = vars_of(&varmap)?;
             for (name, var) in data.iter() {
                 let w = var.as_tensor();
                 match averages.get_mut(name) {
@@ -270,10 +274,7 @@ pub fn train(
         });
     }
     if !averages.is_empty() {
-        let data = varmap
-            .data()
-            .lock()
-            .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+        let data = vars_of(&varmap)?;
         for (name, avg) in &averages {
             if let Some(var) = data.get(name) {
                 var.set(avg)?;

@@ -152,10 +152,7 @@ impl Whitening {
     /// network takes plain strips: each half `A` of `pair.fc1.weight` becomes `A·M` and the bias
     /// `b − (A + B)·M·μ`.
     pub fn fold_into(&self, varmap: &VarMap) -> Result<()> {
-        let data = varmap
-            .data()
-            .lock()
-            .map_err(|_| ModelError::Weights("the variable map is poisoned".into()))?;
+        let data = crate::train::vars_of(varmap)?;
         let missing = |name: &str| ModelError::Weights(format!("no {name} to fold whitening into"));
         let weight = data
             .get("pair.fc1.weight")
