@@ -425,6 +425,16 @@ impl SessionDoc {
         self.doc.get_change_meta_by_hash(hash).is_some()
     }
 
+    /// The hashes of every change the document holds (for a set of its own: automerge's lookup by
+    /// hash costs far more than a hash set's).
+    pub fn change_hashes(&mut self) -> Vec<automerge::ChangeHash> {
+        self.doc
+            .get_changes_meta(&[])
+            .into_iter()
+            .map(|m| m.hash)
+            .collect()
+    }
+
     /// Each actor's highest change sequence number in the document.
     pub fn actor_seqs(&mut self) -> std::collections::BTreeMap<Vec<u8>, u64> {
         let mut out = std::collections::BTreeMap::new();

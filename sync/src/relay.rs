@@ -778,6 +778,9 @@ struct Room<S: LogStore> {
     op_ids: HashSet<OpId>,
     /// The automerge ids of the op list's chunks.
     chunks: HashSet<(u64, Vec<u8>)>,
+    /// The hashes of the changes the document holds (looked up for every change and dependency
+    /// checked; automerge's own lookup by hash was 3 % of the relay's CPU under load).
+    known: HashSet<ChangeHash>,
     /// The automerge id of the op list.
     list_obj: automerge::legacy::OpId,
 }
@@ -930,6 +933,7 @@ impl<S: LogStore> Room<S> {
             actor_seq: HashMap::new(),
             op_ids: HashSet::new(),
             chunks: HashSet::new(),
+            known: HashSet::new(),
             list_obj,
         };
         room.index();
@@ -954,6 +958,7 @@ impl<S: LogStore> Room<S> {
         }
         self.actor_seq = self.loaded.doc.actor_seqs().into_iter().collect();
         self.chunks = self.loaded.doc.chunk_ids().into_iter().collect();
+        self.known = self.loaded.doc.change_hashes().into_iter().collect();
     }
 
     async fn reload(&mut self) {
@@ -1342,6 +1347,7 @@ impl<S: LogStore> Room<S> {
         new_ops: &[Op],
     ) -> Result<(), String> {
         let before = self.loaded.doc.ops().len();
+        let hashes: Vec<ChangeHash> = to_apply.iter().map(|c| c.hash()).collect();
         if let Err(e) = self.loaded.doc.apply_parsed(to_apply) {
             return Err(format!("the changes do not apply: {e}"));
         }
@@ -1350,6 +1356,9 @@ impl<S: LogStore> Room<S> {
         {
             return Err("the changes did not insert the ops they carry".into());
         }
+        // The document holds them now, whatever the reference rules say (a refusal reloads the
+        // room, which rebuilds the set).
+        self.known.extend(hashes);
         check_positions(self.loaded.doc.ops(), new_ops)
     }
 
@@ -1413,7 +1422,7 @@ impl<S: LogStore> Room<S> {
             let hash = change.hash();
             if batch_hashes.contains(&hash)
                 || checked.hashes.contains(&hash)
-                || self.loaded.doc.has_change(&hash)
+                || self.known.contains(&hash)
             {
                 checked.dups.push(hash);
                 continue;
@@ -1459,7 +1468,7 @@ impl<S: LogStore> Room<S> {
         for dep in change.deps() {
             if !batch_hashes.contains(dep)
                 && !message_hashes.contains(dep)
-                && !self.loaded.doc.has_change(dep)
+                && !self.known.contains(dep)
             {
                 return Err(format!(
                     "it depends on change {}, which the server does not have (send changes in order)",
