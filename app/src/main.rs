@@ -1,5 +1,14 @@
 //! The `hairbrush` command-line entry point.
 
+/// mimalloc instead of the system allocator: automerge allocates and frees a copy of every op it
+/// walks when it applies a change, and the relay and its clients apply thousands of changes a
+/// second. A replica applying 2,000 changes five at a time (`sync/examples/profile_apply.rs 1000 5`):
+/// 4.5 % fewer instructions (callgrind) and 36–41 µs a change instead of 40–43 µs (five rounds
+/// interleaved). The price is memory kept for reuse: the relay's peak RSS under the 50-session load
+/// test 210 MiB instead of 155 MiB. Outputs do not depend on the allocator.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     prepare_environment();
     match hairbrush_app::cli::run(std::env::args_os()) {
