@@ -221,6 +221,13 @@ impl Store {
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(10));
         let pool = SqlitePoolOptions::new()
+            // sqlx pings a connection before lending it by default. For SQLite that is one more round
+            // trip to the connection's own thread per statement — per group commit of the relay —
+            // for a connection in this process that cannot have gone away; on a busy machine each
+            // round trip waits for the scheduler. Without it, under the relay's 50-session load test
+            // (five interleaved pairs): commit p50 1.0–2.6 ms against 1.5–4.2 ms, visible p99 lower
+            // in four of five runs.
+            .test_before_acquire(false)
             .max_connections(4)
             .connect_with(options)
             .await
