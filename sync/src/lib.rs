@@ -425,24 +425,23 @@ impl SessionDoc {
         self.doc.get_change_meta_by_hash(hash).is_some()
     }
 
-    /// The hashes of every change the document holds (for a set of its own: automerge's lookup by
-    /// hash costs far more than a hash set's).
-    pub fn change_hashes(&mut self) -> Vec<automerge::ChangeHash> {
-        self.doc
-            .get_changes_meta(&[])
-            .into_iter()
-            .map(|m| m.hash)
-            .collect()
-    }
-
-    /// Each actor's highest change sequence number in the document.
-    pub fn actor_seqs(&mut self) -> std::collections::BTreeMap<Vec<u8>, u64> {
-        let mut out = std::collections::BTreeMap::new();
+    /// Each actor's highest change sequence number in the document, and the hashes of all its
+    /// changes (a relay keeps them in a set of its own: automerge's lookup by hash costs far more
+    /// than a hash set's), from one walk of the change metadata.
+    pub fn change_index(
+        &mut self,
+    ) -> (
+        std::collections::BTreeMap<Vec<u8>, u64>,
+        Vec<automerge::ChangeHash>,
+    ) {
+        let mut seqs = std::collections::BTreeMap::new();
+        let mut hashes = Vec::new();
         for meta in self.doc.get_changes_meta(&[]) {
-            let e = out.entry(meta.actor.to_bytes().to_vec()).or_insert(0);
+            let e = seqs.entry(meta.actor.to_bytes().to_vec()).or_insert(0);
             *e = (*e).max(meta.seq);
+            hashes.push(meta.hash);
         }
-        out
+        (seqs, hashes)
     }
 
     /// Changes that are waiting for dependencies this document lacks.

@@ -956,9 +956,10 @@ impl<S: LogStore> Room<S> {
                 .or_insert_with(|| op.author.clone());
             self.op_ids.insert(op.id);
         }
-        self.actor_seq = self.loaded.doc.actor_seqs().into_iter().collect();
+        let (seqs, hashes) = self.loaded.doc.change_index();
+        self.actor_seq = seqs.into_iter().collect();
         self.chunks = self.loaded.doc.chunk_ids().into_iter().collect();
-        self.known = self.loaded.doc.change_hashes().into_iter().collect();
+        self.known = hashes.into_iter().collect();
     }
 
     async fn reload(&mut self) {
