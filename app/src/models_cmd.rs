@@ -7,6 +7,7 @@ use hairbrush_core::db::{DEFAULT_SEED, GENERATOR_VERSION};
 use hairbrush_models::PairNet;
 use hairbrush_models::classifier::sha256_hex;
 use hairbrush_models::eval::{evaluate, held_out};
+use hairbrush_models::features::Perturbation;
 use hairbrush_models::net::Config;
 use hairbrush_models::train::{TrainConfig, train};
 use hairbrush_models::weights::{CheckSet, WeightsMeta, load, shipped};
@@ -56,6 +57,10 @@ pub struct TrainArgs {
     /// step's weights).
     #[arg(long, default_value_t = TrainConfig::default().average_last)]
     pub average_last: f64,
+    /// Correlation width of the drawn strokes' jitter along a stroke, as a fraction of the stroke
+    /// (0, the default: independent offsets at every point).
+    #[arg(long, default_value_t = Perturbation::default().jitter_width)]
+    pub jitter_width: f32,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -70,6 +75,15 @@ pub struct EvalArgs {
     /// Held-out queries per strip count (1, 2, 3, 6, 10).
     #[arg(long, default_value_t = 250)]
     pub per_count: usize,
+    /// Correlation width of the held-out strokes' jitter along a stroke, as a fraction of the
+    /// stroke (0, the default and the published set: independent offsets at every point).
+    #[arg(long, default_value_t = Perturbation::default().jitter_width)]
+    pub jitter_width: f32,
+    /// Held-out strips exactly as the held-out variations hold them, not drawn (no jitter, speed,
+    /// shortening, shift or rotation): what is left of the errors then comes from the variations
+    /// alone.
+    #[arg(long, conflicts_with = "jitter_width")]
+    pub undrawn: bool,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -147,6 +161,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&args.average_last) {
         bail!("--average-last must be 0..=1");
     }
+    check_jitter_width(args.jitter_width)?;
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
@@ -162,6 +177,10 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         label_smoothing: args.label_smoothing,
         count_weights,
         average_last: args.average_last,
+        perturbation: Perturbation {
+            jitter_width: args.jitter_width,
+            ..Perturbation::default()
+        },
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -204,7 +223,13 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     let bytes = std::fs::read(&args.out)?;
     let hash = sha256_hex(&bytes);
     let net = PairNet::from_model(model, config.clone(), world.head.frame(), hash.clone())?;
-    let check = held_out(&world.db, &world.head, CHECK_PER_COUNT, CHECK_SEED);
+    let check = held_out(
+        &world.db,
+        &world.head,
+        CHECK_PER_COUNT,
+        CHECK_SEED,
+        &settings.perturbation,
+    );
     let report = evaluate(&net, &world.db, &check, true)?;
     let meta = WeightsMeta {
         format: "hairbrush-pairnet".into(),
@@ -223,10 +248,12 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         label_smoothing: (settings.label_smoothing > 0.0).then_some(settings.label_smoothing),
         count_weights: Some(settings.count_weights.to_vec()),
         average_last: (settings.average_last > 0.0).then_some(settings.average_last),
+        jitter_width: settings.perturbation.jitter_width,
         train_seconds,
         check: CheckSet {
             seed: CHECK_SEED,
             per_count: CHECK_PER_COUNT,
+            jitter_width: settings.perturbation.jitter_width,
             top1: report.top1,
             top5: report.top5,
         },
@@ -244,11 +271,19 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn check_jitter_width(width: f32) -> Result<()> {
+    if !(0.0..=1.0).contains(&width) {
+        bail!("--jitter-width must be 0..=1 (a fraction of the stroke)");
+    }
+    Ok(())
+}
+
 /// Runs `eval`.
 pub fn run_eval(args: &EvalArgs) -> Result<()> {
     if !(1..=10_000).contains(&args.per_count) {
         bail!("--per-count must be 1..=10000");
     }
+    check_jitter_width(args.jitter_width)?;
     // Inference is timed on one thread (candle reads RAYON_NUM_THREADS at every product). `main`
     // sets it to 1 when it is unset; a different value from the caller's environment gets a re-run.
     if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
@@ -271,7 +306,21 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
             world.digest()
         );
     }
-    let queries = held_out(&world.db, &world.head, args.per_count, EVAL_SEED);
+    let perturbation = if args.undrawn {
+        Perturbation::NONE
+    } else {
+        Perturbation {
+            jitter_width: args.jitter_width,
+            ..Perturbation::default()
+        }
+    };
+    let queries = held_out(
+        &world.db,
+        &world.head,
+        args.per_count,
+        EVAL_SEED,
+        &perturbation,
+    );
     let report = evaluate(&net, &world.db, &queries, false)?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

@@ -73,6 +73,8 @@ fn a_short_training_run_writes_weights_that_load() {
         Some(10),
         "the strip counts' weights are recorded"
     );
+    assert_eq!(meta["jitter_width"], 0.0, "the jitter's width is recorded");
+    assert_eq!(meta["check"]["jitter_width"], 0.0, "and the check set's");
     // Training is deterministic: the same seed gives the same weights, byte for byte.
     let again = dir.join("again.safetensors");
     let out = hairbrush(&[&short[..], &["--out", again.to_string_lossy().as_ref()]].concat());
@@ -113,6 +115,22 @@ fn a_short_training_run_writes_weights_that_load() {
         "--json",
     ]));
     assert_eq!(report["n_queries"].as_u64(), Some(10));
+    // The held-out strips as the variations hold them, and with a correlated jitter; a width
+    // outside 0..=1 is refused.
+    for extra in [&["--undrawn"][..], &["--jitter-width", "0.06"][..]] {
+        let args = [
+            &["eval", "--weights", &w, "--per-count", "2", "--json"][..],
+            extra,
+        ]
+        .concat();
+        assert_eq!(json_of(&hairbrush(&args))["n_queries"].as_u64(), Some(10));
+    }
+    for cmd in [&["eval"][..], &["train", "--out", &w][..]] {
+        let out = hairbrush(&[cmd, &["--jitter-width", "2"][..]].concat());
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("--jitter-width"), "{stderr}");
+    }
     // Damaged weights: refused, naming the problem.
     let mut bytes = std::fs::read(&weights).expect("weights");
     let last = bytes.len() - 1;

@@ -17,8 +17,16 @@ use std::time::Instant;
 /// Strip counts of the held-out set.
 pub const STRIP_COUNTS: [usize; 5] = [1, 2, 3, 6, 10];
 
-/// The held-out set: `per_count` queries for each of [`STRIP_COUNTS`], styles in turn.
-pub fn held_out(db: &Database, head: &Head, per_count: usize, seed: u64) -> Vec<Query> {
+/// The held-out set: `per_count` queries for each of [`STRIP_COUNTS`], styles in turn, strokes
+/// perturbed by `perturbation` (the default one for every published figure; the jitter width of
+/// [`Perturbation::jitter_width`] is what changed between sets).
+pub fn held_out(
+    db: &Database,
+    head: &Head,
+    per_count: usize,
+    seed: u64,
+    perturbation: &Perturbation,
+) -> Vec<Query> {
     let n = per_count * STRIP_COUNTS.len();
     queries(
         db,
@@ -26,7 +34,7 @@ pub fn held_out(db: &Database, head: &Head, per_count: usize, seed: u64) -> Vec<
         n,
         |q, _| STRIP_COUNTS[q / per_count.max(1) % STRIP_COUNTS.len()],
         Split::HeldOut,
-        &Perturbation::default(),
+        perturbation,
         seed,
     )
 }

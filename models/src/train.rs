@@ -58,7 +58,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             seed: 1,
-            epochs: 240,
+            epochs: 960,
             steps_per_epoch: 100,
             batch: 64,
             learning_rate: 2e-3,

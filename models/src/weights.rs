@@ -16,6 +16,10 @@ pub struct CheckSet {
     pub seed: u64,
     /// Queries per strip count.
     pub per_count: usize,
+    /// Correlation width of the check strokes' jitter ([`crate::features::Perturbation`]; 0, the
+    /// independent jitter, in files from before it existed).
+    #[serde(default)]
+    pub jitter_width: f32,
     /// Top-1 on it.
     pub top1: f64,
     /// Top-5 on it.
@@ -64,6 +68,11 @@ pub struct WeightsMeta {
     /// they existed, which drew the counts uniformly).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub count_weights: Option<Vec<u32>>,
+    /// Correlation width of the drawn strokes' jitter training used
+    /// ([`crate::features::Perturbation::jitter_width`]; 0, independent jitter, in files from
+    /// before it existed).
+    #[serde(default)]
+    pub jitter_width: f32,
     /// Fraction of the last training steps averaged into the weights (absent when none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub average_last: Option<f64>,

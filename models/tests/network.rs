@@ -11,7 +11,7 @@ use hairbrush_core::rng::SplitMix64;
 use hairbrush_core::strip::Axis;
 use hairbrush_models::data::{Split, models_of, training_pool};
 use hairbrush_models::eval::{evaluate, held_out};
-use hairbrush_models::features::{n_pairs, pairs_of_axes, strips_of_axes};
+use hairbrush_models::features::{Perturbation, n_pairs, pairs_of_axes, strips_of_axes};
 use hairbrush_models::kernel::Path;
 use hairbrush_models::net::{Config, Model, PAIR_INPUT};
 use hairbrush_models::train::{TrainConfig, init, train};
@@ -150,7 +150,17 @@ fn the_shipped_weights_give_their_recorded_accuracy() {
         net.config().style_ids,
         db.styles.iter().map(|s| s.id.clone()).collect::<Vec<_>>()
     );
-    let check = held_out(&db, &head, meta.check.per_count, meta.check.seed);
+    let perturbation = Perturbation {
+        jitter_width: meta.check.jitter_width,
+        ..Perturbation::default()
+    };
+    let check = held_out(
+        &db,
+        &head,
+        meta.check.per_count,
+        meta.check.seed,
+        &perturbation,
+    );
     let report = evaluate(&net, &db, &check, true).expect("evaluate");
     assert_eq!(report.top1, meta.check.top1, "{report:?}");
     assert_eq!(report.top5, meta.check.top5, "{report:?}");
