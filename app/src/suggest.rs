@@ -63,6 +63,17 @@ pub fn run_suggest(
         "removed_by_merge": suggestion.removed_by_merge,
         "classifier": suggestion.classifier,
         "mesh_hash": mesh.digest_hex(),
+        // How each guide was fitted: the strip of the style it matched, that strip's closest
+        // model and d_SM to it, and the fitted scales (t of the displacements, s of the mean
+        // shape; the blend weights sum to 1).
+        "key_fits": suggestion.key_fits.iter().map(|k| json!({
+            "guide": k.guide,
+            "strip": k.strip,
+            "model": k.model,
+            "match_distance": k.match_distance,
+            "t": k.coefficients.t,
+            "s": k.coefficients.s,
+        })).collect::<Vec<_>>(),
     });
     if let Some(out) = out {
         let export = hairbrush_core::mesh::mesh_strips(

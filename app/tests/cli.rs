@@ -284,6 +284,18 @@ fn suggest_prints_the_documented_json_and_writes_valid_meshes() {
     );
     assert!(report["n_strips"].as_u64() > Some(100));
     assert_eq!(report["inside_head"], 0);
+    // One fit per matched strip (six guides from one style may share a few), t and s in their
+    // ranges.
+    let fits = report["key_fits"].as_array().expect("key_fits");
+    assert!((1..=6).contains(&fits.len()), "{report}");
+    for k in fits {
+        let (t, s) = (
+            k["t"].as_f64().unwrap_or(-1.0),
+            k["s"].as_f64().unwrap_or(-1.0),
+        );
+        assert!((0.0..=2.0).contains(&t) && (0.6..=1.5).contains(&s), "{k}");
+        assert!(k["guide"].as_u64() < Some(6), "{k}");
+    }
     let (fit, default) = (
         report["guide_fit"].as_f64().unwrap_or(1.0),
         report["default_fit"].as_f64().unwrap_or(0.0),
