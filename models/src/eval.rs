@@ -18,8 +18,8 @@ use std::time::Instant;
 pub const STRIP_COUNTS: [usize; 5] = [1, 2, 3, 6, 10];
 
 /// The held-out set: `per_count` queries for each of [`STRIP_COUNTS`], styles in turn, strokes
-/// perturbed by `perturbation` (the default one for every published figure; the jitter width of
-/// [`Perturbation::jitter_width`] is what changed between sets).
+/// perturbed by `perturbation` (the default one for every published figure;
+/// [`Perturbation::NONE`] to see what the variations alone cost).
 pub fn held_out(
     db: &Database,
     head: &Head,
