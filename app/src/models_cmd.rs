@@ -177,10 +177,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         label_smoothing: args.label_smoothing,
         count_weights,
         average_last: args.average_last,
-        perturbation: Perturbation {
-            jitter_width: args.jitter_width,
-            ..Perturbation::default()
-        },
+        perturbation: Perturbation::with_jitter_width(args.jitter_width),
         ..TrainConfig::default()
     };
     let total = (settings.epochs * settings.steps_per_epoch) as u64;
@@ -309,10 +306,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<()> {
     let perturbation = if args.undrawn {
         Perturbation::NONE
     } else {
-        Perturbation {
-            jitter_width: args.jitter_width,
-            ..Perturbation::default()
-        }
+        Perturbation::with_jitter_width(args.jitter_width)
     };
     let queries = held_out(
         &world.db,

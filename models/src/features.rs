@@ -114,6 +114,14 @@ impl Default for Perturbation {
 }
 
 impl Perturbation {
+    /// The default perturbation with the jitter correlated over `width` of the stroke.
+    pub fn with_jitter_width(width: f32) -> Self {
+        Self {
+            jitter_width: width,
+            ..Self::default()
+        }
+    }
+
     /// No perturbation: "drawn" strips are the database's own (resampled).
     pub const NONE: Self = Self {
         jitter: 0.0,
@@ -160,9 +168,10 @@ pub fn drawn(
 /// by a Gaussian of `width` (a fraction of the stroke), rescaled so that each point still strays
 /// by `sigma` and shifted so that the root stays put.
 fn tremor<const N: usize>(sigma: f32, width: f32, rng: &mut SplitMix64) -> [Vec3; N] {
+    let draw = |rng: &mut SplitMix64| Vec3::new(rng.normal(), rng.normal(), rng.normal());
     let mut white = [Vec3::ZERO; N];
     for w in white.iter_mut().skip(1) {
-        *w = Vec3::new(rng.normal(), rng.normal(), rng.normal());
+        *w = draw(rng);
     }
     if width <= 0.0 || N < 2 {
         return white.map(|w| w * sigma);
@@ -176,7 +185,6 @@ fn tremor<const N: usize>(sigma: f32, width: f32, rng: &mut SplitMix64) -> [Vec3
     // before it, since its offset is removed below), so that every point is smoothed over the same
     // statistics: `ext[i]` is point `i − reach`. The kernel's norm makes each smoothed point unit
     // variance; removing the root's offset adds a second such variance far from the root.
-    let draw = |rng: &mut SplitMix64| Vec3::new(rng.normal(), rng.normal(), rng.normal());
     let mut ext: Vec<Vec3> = Vec::with_capacity(N + 2 * reach);
     for _ in 0..=reach {
         ext.push(draw(rng));

@@ -150,10 +150,7 @@ fn the_shipped_weights_give_their_recorded_accuracy() {
         net.config().style_ids,
         db.styles.iter().map(|s| s.id.clone()).collect::<Vec<_>>()
     );
-    let perturbation = Perturbation {
-        jitter_width: meta.check.jitter_width,
-        ..Perturbation::default()
-    };
+    let perturbation = Perturbation::with_jitter_width(meta.check.jitter_width);
     let check = held_out(
         &db,
         &head,
