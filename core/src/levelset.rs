@@ -38,6 +38,36 @@ pub struct LevelSet {
     upper: Vec3,
     /// `1 / cell`.
     inv_cell: f32,
+    /// Per node, its distance floored to a multiple of [`BOUND_STEP`] cells, in those units
+    /// (0 for distances at or below zero, saturated at 255): what [`LevelSet::lower_bound`] reads.
+    /// A quarter of the bytes of `distance`, so that the collision pass over thousands of strips
+    /// reads a field that stays in the processor's cache (see [`bound_codes`]).
+    bound_code: Vec<u8>,
+}
+
+/// Step of [`LevelSet::bound_code`], in cells.
+const BOUND_STEP: f32 = 0.25;
+
+/// The 8-bit codes of `distance` (see [`LevelSet::bound_code`]). Flooring keeps every code a lower
+/// bound of its node's distance, so the bounds built on it stay lower bounds; they are looser by at
+/// most a quarter cell, which only sends a few more samples near the surface to the exact test.
+/// Where the distance is negative the code is 0; the bound is then `max(−0.87 cell − off, off)`,
+/// `off` either way, as with the true value.
+fn bound_codes(distance: &[f32], cell: f32) -> Vec<u8> {
+    let unit = BOUND_STEP * cell;
+    distance
+        .iter()
+        .map(|&d| {
+            // `as` saturates at 0 and 255 (and takes NaN to 0).
+            let code = (d / unit).floor() as u8;
+            // Rounding of the division could put a code one step above the distance.
+            if f32::from(code) * unit > d {
+                code.saturating_sub(1)
+            } else {
+                code
+            }
+        })
+        .collect()
 }
 
 const UNSET: u32 = u32::MAX;
@@ -236,6 +266,7 @@ impl LevelSet {
             origin,
             cell,
             dims,
+            bound_code: bound_codes(&distance, cell),
             distance,
             direction,
             nearest_triangle: from,
@@ -383,6 +414,7 @@ impl LevelSet {
             origin,
             cell,
             dims,
+            bound_code: bound_codes(&distance, cell),
             distance,
             direction,
             nearest_triangle,
@@ -414,7 +446,8 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        self.distance.len() * (4 + 12 + 4)
+        // distance, direction, nearest triangle, thin flag, bound code
+        self.distance.len() * (4 + 12 + 4 + 1 + 1)
     }
 
     /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
@@ -539,8 +572,10 @@ impl LevelSet {
         let i = (local.x as u32 as usize).min(self.dims[0] - 1);
         let j = (local.y as u32 as usize).min(self.dims[1] - 1);
         let k = (local.z as u32 as usize).min(self.dims[2] - 1);
-        let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];
-        // Both are lower bounds: the field is 1-Lipschitz, and the head lies inside the grid.
+        let code = self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)];
+        let d = f32::from(code) * (BOUND_STEP * self.cell);
+        // Both are lower bounds: the field is 1-Lipschitz, the code is at most the node's
+        // distance, and the head lies inside the grid.
         let off = out.length();
         (d - 0.87 * self.cell - off).max(off)
     }
@@ -589,11 +624,11 @@ impl LevelSet {
         let k = node(cz, self.origin.z, self.dims[2]);
         let index =
             i + Vec4::splat(self.dims[0] as f32) * (j + Vec4::splat(self.dims[1] as f32) * k);
-        let d = Vec4::from_array(
-            index
-                .to_array()
-                .map(|at| self.distance.get(at as usize).copied().unwrap_or(f32::NAN)),
-        );
+        let d = Vec4::from_array(index.to_array().map(|at| {
+            self.bound_code
+                .get(at as usize)
+                .map_or(f32::NAN, |&code| f32::from(code))
+        })) * Vec4::splat(BOUND_STEP * self.cell);
         let off = (ox * ox + oy * oy + oz * oz).sqrt();
         let bound = (d - Vec4::splat(0.87 * self.cell) - off).max(off);
         Vec4::select(neck, Vec4::splat(f32::NEG_INFINITY), bound).to_array()
@@ -675,6 +710,34 @@ impl LevelSet {
 #[cfg(test)]
 mod tests {
     use crate::head::{HM08_HEAD_OBJ, Head, HeadFrame, HeadOptions};
+
+    /// The 8-bit codes never exceed their node's distance, lose at most a step of it below the
+    /// saturation, and are zero at and inside the surface.
+    #[test]
+    fn bound_codes_floor_the_distances() {
+        let cell = 0.03f32;
+        let unit = super::BOUND_STEP * cell;
+        let distances: Vec<f32> = (-400..2000)
+            .map(|i| i as f32 * 0.0137 * cell)
+            .chain([0.0, -0.0, unit, 3.0 * unit, 255.0 * unit, 1e9, f32::MIN])
+            .collect();
+        let codes = super::bound_codes(&distances, cell);
+        for (&d, &code) in distances.iter().zip(&codes) {
+            let value = f32::from(code) * unit;
+            assert!(value <= d.max(0.0), "{d}: code {code} is {value}");
+            if d <= 0.0 {
+                assert_eq!(code, 0, "{d}");
+            } else if d < 255.0 * unit {
+                assert!(
+                    d - value < unit * 1.0001,
+                    "{d}: code {code} loses {}",
+                    d - value
+                );
+            } else {
+                assert!(code >= 254, "{d}: code {code}");
+            }
+        }
+    }
 
     #[test]
     fn bytes_round_trip_and_a_head_reuses_only_a_level_set_that_fits() {

@@ -202,6 +202,43 @@ fn no_sample_inside_the_head_in_any_model() {
     assert!(checked > 1_000_000, "{checked}");
 }
 
+/// Gathered hair (ponytails, buns, braids, pigtails) is combed to its tie around the face, never
+/// across it: no sample of any model lies in front of the face below the brows (head-local: nearer
+/// the midline than the eyes' outer corners, in the front half, between the eyes and the chin).
+#[test]
+fn gathered_hair_never_falls_across_the_face() {
+    let (head, db) = world();
+    let frame = head.frame();
+    let gathered = [
+        "ponytail-high",
+        "ponytail-low",
+        "bun",
+        "braid",
+        "pigtails",
+        "sideponytail",
+    ];
+    let mut styles = 0;
+    for s in &db.styles {
+        if !s.tags.iter().any(|t| gathered.contains(&t.as_str())) || s.id.contains("bangs") {
+            continue;
+        }
+        styles += 1;
+        for (j, model) in s.models.iter().enumerate() {
+            for (i, axis) in model.iter().enumerate() {
+                for (k, p) in axis.iter().enumerate() {
+                    let l = frame.to_local(*p);
+                    assert!(
+                        !(l.z > 0.5 && l.x.abs() < 0.5 && l.y < -0.25 && l.y > -1.7),
+                        "{} model {j} strip {i} sample {k} at local {l} is in front of the face",
+                        s.id
+                    );
+                }
+            }
+        }
+    }
+    assert!(styles >= 8, "{styles} gathered styles");
+}
+
 #[test]
 fn curliness_levels_keep_roots_and_stay_outside() {
     let (head, db) = world();

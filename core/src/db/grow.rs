@@ -76,6 +76,29 @@ pub struct StrandPlan {
     pub avoid_face: bool,
 }
 
+/// The direction of a gathered strand at head-local `local` on its way to its tie at `tie`, given
+/// the straight direction `dir` to it. The straight way from the front of the head to a tie low at
+/// the back or on the other side runs through the head, and the collision step then slides the
+/// strand down along the surface, across the face. In front of the head below the top of the
+/// forehead, then, the strand may not descend: it is combed level and back over the temple on its
+/// own side, and descends only once past the face. Only high on the forehead, well above the brows,
+/// may it cross to a tie on the other side (a side-swept front); lower down it goes round the back.
+/// `None` outside that region.
+pub fn face_detour(local: Vec3, tie: Vec3, dir: Vec3) -> Option<Vec3> {
+    if local.z <= 0.2 || local.y >= 0.45 || local.x.abs() >= 0.95 {
+        return None;
+    }
+    let own = if local.x >= 0.0 { 1.0 } else { -1.0 };
+    let side = if tie.x.abs() > 0.2 && local.y > 0.3 {
+        tie.x.signum()
+    } else {
+        own
+    };
+    let level = Vec3::new(dir.x, dir.y.max(0.0), dir.z);
+    let detour = (level + Vec3::new(1.5 * side, 0.0, -0.8)).normalize_or_zero();
+    Some(if detour == Vec3::ZERO { dir } else { detour })
+}
+
 /// Grows one strand as a polyline (root first); the caller resamples it.
 pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<Vec3> {
     let frame = head.frame();
@@ -109,6 +132,8 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
             break;
         }
         let t = travelled / plan.length;
+        // Set where a gathered strand passes in front of the head (see `face_detour`).
+        let mut level = false;
         let target = if let Some(g) = plan.gather {
             let to_g = g.point - p;
             if to_g.length() < step * 1.2 || k >= GROWTH_STEPS * 2 {
@@ -118,7 +143,18 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
                 gathered = true;
                 break;
             }
-            to_g.normalize()
+            let dir = to_g.normalize();
+            match plan
+                .avoid_face
+                .then(|| face_detour(frame.to_local(p), frame.to_local(g.point), dir))
+                .flatten()
+            {
+                Some(detour) => {
+                    level = true;
+                    detour
+                }
+                None => dir,
+            }
         } else if plan.stand {
             let out = level_set.sample(p).1.normalize_or_zero();
             (v * 2.0 + out + Vec3::NEG_Y * plan.gravity * t).normalize_or_zero()
@@ -143,6 +179,10 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
         };
         if target != Vec3::ZERO {
             v = v.lerp(target, plan.turn).normalize_or_zero();
+            if level {
+                // No descent at all in front of the face, not even what the turn carries over.
+                v = Vec3::new(v.x, v.y.max(0.0), v.z).normalize_or_zero();
+            }
             if v == Vec3::ZERO {
                 v = target;
             }

@@ -22,7 +22,7 @@ use sha2::{Digest, Sha256};
 
 /// Version of the generator: bump it whenever generated geometry changes on purpose, so that stored
 /// sessions can name the database they were made with.
-pub const GENERATOR_VERSION: u32 = 2;
+pub const GENERATOR_VERSION: u32 = 3;
 
 /// The default seed of the shipped database.
 pub const DEFAULT_SEED: u64 = 2019;

@@ -159,10 +159,65 @@ pub struct PreparedStyle {
     /// the paper precomputes them after database construction; computing a row when first needed
     /// gives the same numbers without paying for rows no guide ever uses.
     mean_distance_rows: Vec<OnceLock<Vec<f32>>>,
-    /// Every model's axis of each strip side by side (`[strip][model]`), made the first time the
-    /// style is fitted: blending strip j then reads one contiguous block instead of one axis from
-    /// each model's array (a dozen streams through memory, each crossing a page every few strips).
-    by_strip: OnceLock<Vec<Axis>>,
+    /// Every model's axis of each strip side by side, made the first time the style is fitted (see
+    /// [`BlendTable`]).
+    by_strip: OnceLock<BlendTable>,
+}
+
+/// The models of every strip for blending, strip-major and in 16 bits: for strip j and model k,
+/// the offsets from the mean shape `c_kj − B_j` as integers `q` with `c_kj ≈ B_j + scale_j · q`.
+/// Blending strip j then reads one contiguous block (instead of one axis from each model's array:
+/// a dozen streams through memory, each crossing a page every few strips), and half as many
+/// bytes as f32 axes: a 2,000-strip style's models are 8 MB in f32, more than the processor's
+/// cache, and blending every strip is bound by reading them. `scale_j` is the strip's largest
+/// offset over 32,767, so a model is kept to 1/65,534 of the strip's spread over its models
+/// (a micron for a decimetre of spread): far below anything the fit or a mesh can show.
+#[derive(Debug, Clone)]
+struct BlendTable {
+    n_models: usize,
+    /// `[strip][model][sample × 3]`.
+    offsets: Vec<i16>,
+    /// Per strip.
+    scales: Vec<f32>,
+}
+
+impl BlendTable {
+    fn new(style: &Style, means: &[Axis]) -> Self {
+        let n_models = style.models.len();
+        let width = 3 * N_SAMPLES;
+        let mut offsets = Vec::with_capacity(means.len() * n_models * width);
+        let mut scales = Vec::with_capacity(means.len());
+        let mut deltas = vec![0.0f32; n_models * width];
+        for (j, mean) in means.iter().enumerate() {
+            let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
+            let mut largest = 0.0f32;
+            for (model, out) in style.models.iter().zip(deltas.chunks_exact_mut(width)) {
+                let axis: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(&model[j]);
+                for ((d, c), m) in out.iter_mut().zip(axis).zip(mean) {
+                    *d = c - m;
+                    largest = largest.max(d.abs());
+                }
+            }
+            let scale = if largest > 0.0 && largest.is_finite() {
+                largest / f32::from(i16::MAX)
+            } else {
+                0.0
+            };
+            let inv = if scale > 0.0 { 1.0 / scale } else { 0.0 };
+            // Rounded half away from zero; `as` saturates (|d · inv| ≤ 32,767 anyway).
+            offsets.extend(
+                deltas
+                    .iter()
+                    .map(|d| (d * inv + 0.5f32.copysign(*d)) as i16),
+            );
+            scales.push(scale);
+        }
+        Self {
+            n_models,
+            offsets,
+            scales,
+        }
+    }
 }
 
 impl PreparedStyle {
@@ -254,18 +309,51 @@ impl PreparedStyle {
         }
     }
 
-    /// The axes of strip `j` in every model of `style`, in model order. `style` must be the style
-    /// this was prepared from (the copy is made from the first one given): crate-private for that.
-    pub(crate) fn strip_models<'a>(&'a self, style: &'a Style, j: usize) -> &'a [Axis] {
-        let n_models = style.models.len();
-        let all = self.by_strip.get_or_init(|| {
-            let mut all = Vec::with_capacity(style.n_strips() * n_models);
-            for i in 0..style.n_strips() {
-                all.extend(style.models.iter().map(|m| m[i]));
+    /// Strip `j` blended with `c`, `root + t(Σ α_k c_k − B) + s(B − root)` as [`super::fit::blend`]
+    /// computes it, from the 16-bit models of [`BlendTable`]: `Σ α_k c_k − B` is
+    /// `scale · Σ α_k q_k + (Σ α_k − 1) B`. `style` must be the style this was prepared from (the
+    /// table is made from the first one given): crate-private for that.
+    pub(crate) fn blend_strip(
+        &self,
+        style: &Style,
+        j: usize,
+        root: Vec3,
+        c: &super::fit::Coefficients,
+    ) -> Axis {
+        const WIDTH: usize = 3 * N_SAMPLES;
+        let table = self
+            .by_strip
+            .get_or_init(|| BlendTable::new(style, &self.means));
+        let mut out = [root; N_SAMPLES];
+        let (Some(mean), Some(&scale)) = (self.means.get(j), table.scales.get(j)) else {
+            return out;
+        };
+        let block = table
+            .offsets
+            .get(j * table.n_models * WIDTH..(j + 1) * table.n_models * WIDTH)
+            .unwrap_or(&[]);
+        // The weighted sum in integers' units, on flat arrays so that it vectorises.
+        let mut mix = [0.0f32; WIDTH];
+        let mut total = 0.0f32;
+        for (q, &a) in block.chunks_exact(WIDTH).zip(&c.alpha) {
+            // Weights below 1e-6 change no sample by more than a micron: skip the model.
+            if a < 1e-6 {
+                continue;
             }
-            all
-        });
-        all.get(j * n_models..(j + 1) * n_models).unwrap_or(&[])
+            total += a;
+            for (x, &y) in mix.iter_mut().zip(q) {
+                *x += a * f32::from(y);
+            }
+        }
+        let flat: &mut [f32; WIDTH] = bytemuck::cast_mut(&mut out);
+        let mean: &[f32; WIDTH] = bytemuck::cast_ref(mean);
+        let rest = total - 1.0;
+        for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean) {
+            let r = *o;
+            *o = r + (m * scale + rest * mu) * c.t + (mu - r) * c.s;
+        }
+        out[0] = root;
+        out
     }
 
     /// d_SM from the mean shape of basis `i` to every mean shape of the style.
@@ -474,5 +562,62 @@ impl<'a> DbIndex<'a> {
                 .map(|(k, s)| PreparedStyle::new(k, s))
                 .collect(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fit::{Coefficients, blend};
+    use super::*;
+    use crate::db::{DEFAULT_SEED, scalp};
+    use crate::head::Head;
+
+    /// The 16-bit blend gives the f32 blend of the models to within its quantisation step, a few
+    /// microns on a real head, for one-hot, mixed and sparse weights and any t and s.
+    #[test]
+    fn the_16_bit_blend_matches_the_f32_blend() {
+        let head = Head::hm08().expect("head");
+        let spec = scalp::specs()
+            .into_iter()
+            .find(|s| s.id == "long-left-braid")
+            .expect("spec");
+        let style = scalp::generate(&head, &spec, DEFAULT_SEED).expect("style");
+        let prepared = PreparedStyle::new(0, &style);
+        let n_models = style.models.len();
+        let mut worst = 0.0f32;
+        for j in (0..style.n_strips()).step_by(7) {
+            let models: Vec<&Axis> = style.models.iter().map(|m| &m[j]).collect();
+            let root = style.strips[j].root;
+            for case in 0..4 {
+                let alpha: Vec<f32> = match case {
+                    0 => Coefficients::of_model(n_models, j % n_models).alpha,
+                    1 => vec![1.0 / n_models as f32; n_models],
+                    2 => (0..n_models)
+                        .map(|k| if k % 3 == 0 { 0.5 } else { 0.0 })
+                        .collect(),
+                    _ => (0..n_models).map(|k| (k + 1) as f32).collect(),
+                };
+                let total: f32 = alpha.iter().sum();
+                let c = Coefficients {
+                    t: 0.3 + 0.4 * case as f32,
+                    alpha: alpha.iter().map(|a| a / total).collect(),
+                    s: 1.2 - 0.15 * case as f32,
+                };
+                let exact = blend(&models, &prepared.means[j], root, &c);
+                let table = prepared.blend_strip(&style, j, root, &c);
+                assert_eq!(table[0], root);
+                // Half a quantisation step per coordinate, times t, and f32 rounding.
+                let scale = prepared.by_strip.get().expect("made").scales[j];
+                let allowed = scale * c.t + 4e-6;
+                for (k, (a, b)) in exact.iter().zip(&table).enumerate() {
+                    let diff = a.distance(*b);
+                    assert!(diff <= allowed, "strip {j} sample {k}: {diff} > {allowed}");
+                    worst = worst.max(diff);
+                }
+            }
+        }
+        // At most 5e-5 of the cranium radius: under 5 µm on a real 9.5 cm cranium.
+        let radius = head.frame().radius;
+        assert!(worst < 5e-5 * radius, "worst difference {worst}");
     }
 }

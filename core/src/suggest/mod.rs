@@ -325,11 +325,8 @@ impl<'a> Engine<'a> {
         // The key strips are blended first: their deformation toward the guides is what every
         // other strip's propagated displacement is made of.
         let base = Coefficients::of_model(n_models, 0);
-        let mut refs: Vec<&Axis> = Vec::with_capacity(n_models);
-        let mut blend_strip = |j: usize, c: &Coefficients| -> Axis {
-            refs.clear();
-            refs.extend(prepared.strip_models(style, j));
-            fit::blend(&refs, &prepared.means[j], style.strips[j].root, c)
+        let blend_strip = |j: usize, c: &Coefficients| -> Axis {
+            prepared.blend_strip(style, j, style.strips[j].root, c)
         };
         let displacements: Vec<[Vec3; N_SAMPLES]> = key_fits
             .iter()
