@@ -190,14 +190,17 @@ impl BlendTable {
         let mut deltas = vec![0.0f32; n_models * width];
         for (j, mean) in means.iter().enumerate() {
             let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
-            let mut largest = 0.0f32;
             for (model, out) in style.models.iter().zip(deltas.chunks_exact_mut(width)) {
                 let axis: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(&model[j]);
                 for ((d, c), m) in out.iter_mut().zip(axis).zip(mean) {
                     *d = c - m;
-                    largest = largest.max(d.abs());
                 }
             }
+            // (A compare-and-select, which vectorises where `f32::max` does not.)
+            let largest = deltas.iter().fold(0.0f32, |m, d| {
+                let a = d.abs();
+                if a > m { a } else { m }
+            });
             let scale = if largest > 0.0 && largest.is_finite() {
                 largest / f32::from(i16::MAX)
             } else {
