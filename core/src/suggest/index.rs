@@ -171,7 +171,7 @@ pub struct PreparedStyle {
 /// bytes as f32 axes: a 2,000-strip style's models are 8 MB in f32, more than the processor's
 /// cache, and blending every strip is bound by reading them. `scale_j` is the strip's largest
 /// offset over 32,767, so a model is kept to 1/65,534 of the strip's spread over its models
-/// (a micron for a decimetre of spread): far below anything the fit or a mesh can show.
+/// (1.5 µm for a decimetre of spread): far below anything the fit or a mesh can show.
 #[derive(Debug, Clone)]
 struct BlendTable {
     n_models: usize,
