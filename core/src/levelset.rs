@@ -48,13 +48,19 @@ pub struct LevelSet {
 /// Step of [`LevelSet::bound_code`], in cells.
 const BOUND_STEP: f32 = 0.25;
 
+/// The distance one code stands for: the codes are made and read with this one product, so a code
+/// read back is exactly the value it was checked against.
+fn bound_unit(cell: f32) -> f32 {
+    BOUND_STEP * cell
+}
+
 /// The 8-bit codes of `distance` (see [`LevelSet::bound_code`]). Flooring keeps every code a lower
 /// bound of its node's distance, so the bounds built on it stay lower bounds; they are looser by at
 /// most a quarter cell, which only sends a few more samples near the surface to the exact test.
 /// Where the distance is negative the code is 0; the bound is then `max(−0.87 cell − off, off)`,
 /// `off` either way, as with the true value.
 fn bound_codes(distance: &[f32], cell: f32) -> Vec<u8> {
-    let unit = BOUND_STEP * cell;
+    let unit = bound_unit(cell);
     distance
         .iter()
         .map(|&d| {
@@ -573,7 +579,7 @@ impl LevelSet {
         let j = (local.y as u32 as usize).min(self.dims[1] - 1);
         let k = (local.z as u32 as usize).min(self.dims[2] - 1);
         let code = self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)];
-        let d = f32::from(code) * (BOUND_STEP * self.cell);
+        let d = f32::from(code) * bound_unit(self.cell);
         // Both are lower bounds: the field is 1-Lipschitz, the code is at most the node's
         // distance, and the head lies inside the grid.
         let off = out.length();
@@ -628,7 +634,7 @@ impl LevelSet {
             self.bound_code
                 .get(at as usize)
                 .map_or(f32::NAN, |&code| f32::from(code))
-        })) * Vec4::splat(BOUND_STEP * self.cell);
+        })) * Vec4::splat(bound_unit(self.cell));
         let off = (ox * ox + oy * oy + oz * oz).sqrt();
         let bound = (d - Vec4::splat(0.87 * self.cell) - off).max(off);
         Vec4::select(neck, Vec4::splat(f32::NEG_INFINITY), bound).to_array()
@@ -716,7 +722,7 @@ mod tests {
     #[test]
     fn bound_codes_floor_the_distances() {
         let cell = 0.03f32;
-        let unit = super::BOUND_STEP * cell;
+        let unit = super::bound_unit(cell);
         let distances: Vec<f32> = (-400..2000)
             .map(|i| i as f32 * 0.0137 * cell)
             .chain([0.0, -0.0, unit, 3.0 * unit, 255.0 * unit, 1e9, f32::MIN])

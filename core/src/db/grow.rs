@@ -144,17 +144,13 @@ pub fn grow_strand(head: &Head, root: &SurfacePoint, plan: &StrandPlan) -> Vec<V
                 break;
             }
             let dir = to_g.normalize();
-            match plan
-                .avoid_face
-                .then(|| face_detour(frame.to_local(p), frame.to_local(g.point), dir))
-                .flatten()
-            {
-                Some(detour) => {
-                    level = true;
-                    detour
-                }
-                None => dir,
-            }
+            let detour = if plan.avoid_face {
+                face_detour(frame.to_local(p), frame.to_local(g.point), dir)
+            } else {
+                None
+            };
+            level = detour.is_some();
+            detour.unwrap_or(dir)
         } else if plan.stand {
             let out = level_set.sample(p).1.normalize_or_zero();
             (v * 2.0 + out + Vec3::NEG_Y * plan.gravity * t).normalize_or_zero()

@@ -92,15 +92,29 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
             *x += a * y;
         }
     }
-    // `root + (mix − mean) t + (mean − root) s` per coordinate, on flat views as well (`out`
-    // starts as the root repeated). The root sample is computed with the others (one loop over
-    // the whole array vectorises) and then set back to the root, its value by construction.
+    let flat_mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
+    for (m, mu) in mix.iter_mut().zip(flat_mean) {
+        *m -= mu;
+    }
+    place(root, mean, &mix, c)
+}
+
+/// `root + deviation · t + (mean − root) · s` per coordinate, the last step of a blend, with the
+/// deviation `Σ α_k c_k − B` of the blended models from the mean shape given flat. On flat views
+/// (`out` starts as the root repeated); the root sample is computed with the others (one loop over
+/// the whole array vectorises) and then set back to the root, its value by construction.
+pub(crate) fn place(
+    root: Vec3,
+    mean: &Axis,
+    deviation: &[f32; 3 * N_SAMPLES],
+    c: &Coefficients,
+) -> Axis {
     let mut out = [root; N_SAMPLES];
     let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut out);
     let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
-    for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean) {
+    for ((o, d), mu) in flat.iter_mut().zip(deviation).zip(mean) {
         let r = *o;
-        *o = r + (m - mu) * c.t + (mu - r) * c.s;
+        *o = r + d * c.t + (mu - r) * c.s;
     }
     out[0] = root;
     out

@@ -161,7 +161,7 @@ pub struct PreparedStyle {
     mean_distance_rows: Vec<OnceLock<Vec<f32>>>,
     /// Every model's axis of each strip side by side, made the first time the style is fitted (see
     /// [`BlendTable`]).
-    by_strip: OnceLock<BlendTable>,
+    blend_table: OnceLock<BlendTable>,
 }
 
 /// The models of every strip for blending, strip-major and in 16 bits: for strip j and model k,
@@ -308,7 +308,7 @@ impl PreparedStyle {
             style_box,
             model_keys,
             mean_distance_rows: (0..n).map(|_| OnceLock::new()).collect(),
-            by_strip: OnceLock::new(),
+            blend_table: OnceLock::new(),
         }
     }
 
@@ -325,11 +325,10 @@ impl PreparedStyle {
     ) -> Axis {
         const WIDTH: usize = 3 * N_SAMPLES;
         let table = self
-            .by_strip
+            .blend_table
             .get_or_init(|| BlendTable::new(style, &self.means));
-        let mut out = [root; N_SAMPLES];
         let (Some(mean), Some(&scale)) = (self.means.get(j), table.scales.get(j)) else {
-            return out;
+            return [root; N_SAMPLES];
         };
         let block = table
             .offsets
@@ -348,15 +347,12 @@ impl PreparedStyle {
                 *x += a * f32::from(y);
             }
         }
-        let flat: &mut [f32; WIDTH] = bytemuck::cast_mut(&mut out);
-        let mean: &[f32; WIDTH] = bytemuck::cast_ref(mean);
+        let flat_mean: &[f32; WIDTH] = bytemuck::cast_ref(mean);
         let rest = total - 1.0;
-        for ((o, m), mu) in flat.iter_mut().zip(&mix).zip(mean) {
-            let r = *o;
-            *o = r + (m * scale + rest * mu) * c.t + (mu - r) * c.s;
+        for (m, mu) in mix.iter_mut().zip(flat_mean) {
+            *m = *m * scale + rest * mu;
         }
-        out[0] = root;
-        out
+        super::fit::place(root, mean, &mix, c)
     }
 
     /// d_SM from the mean shape of basis `i` to every mean shape of the style.
@@ -610,7 +606,7 @@ mod tests {
                 let table = prepared.blend_strip(&style, j, root, &c);
                 assert_eq!(table[0], root);
                 // Half a quantisation step per coordinate, times t, and f32 rounding.
-                let scale = prepared.by_strip.get().expect("made").scales[j];
+                let scale = prepared.blend_table.get().expect("made").scales[j];
                 let allowed = scale * c.t + 4e-6;
                 for (k, (a, b)) in exact.iter().zip(&table).enumerate() {
                     let diff = a.distance(*b);
