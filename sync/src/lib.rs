@@ -13,8 +13,10 @@
 //! lands in, so one flat list made applying a change cost O(ops in the session). Every replica
 //! of a session starts from the same genesis change (made by a fixed actor at time 0 from the
 //! session id), so replicas that never met still share one `ops` list, and merging any two gives
-//! the same list order on both. The decoded ops are kept beside the document and updated
-//! incrementally from automerge's patches: appending or receiving changes decodes only new ops.
+//! the same list order on both. The decoded ops are kept beside the document: a change that
+//! arrives is placed in them at once, where automerge's list rule puts it (`order.rs`), and handed
+//! to automerge later with others in one call; what automerge applies itself (the sync protocol,
+//! merges) updates them from its patches. Either way only new ops are decoded.
 //!
 //! ## The relay
 //!
@@ -31,11 +33,13 @@ use automerge::transaction::Transactable;
 use automerge::{AutoCommit, ObjId, ObjType, PatchAction, ROOT, ReadDoc, ScalarValue, Value};
 use hairbrush_core::CoreError;
 use hairbrush_core::session::{ActorId, Op, SCHEMA_VERSION};
+use order::{Actors, Elem};
 use thiserror::Error;
 
 pub mod client;
 #[doc(hidden)]
 pub mod fuzz_checks;
+mod order;
 pub mod persist;
 pub mod protocol;
 pub mod relay;
@@ -96,15 +100,123 @@ impl DocCopy {
     }
 }
 
+/// A chunk list of the op list: its object, its element in the op list, its elements.
+#[derive(Debug, Clone)]
+struct Chunk {
+    obj: ObjId,
+    elem: Elem,
+    ops: Vec<Elem>,
+}
+
+/// Changes applied to automerge together once this many have been placed ([`SessionDoc`]).
+pub const DEFER_CHANGES: usize = 64;
+
 /// One replica's copy of a session.
+///
+/// Changes that arrive are placed in the decoded op list at once (the `order` module computes
+/// where automerge puts them) and handed to automerge later, up to [`DEFER_CHANGES`] in one call:
+/// automerge's cost per call dominates its cost per change (`cargo bench -p hairbrush-sync --bench
+/// doc`). Whatever reads or writes the automerge document itself (a local change, the sync
+/// protocol, saving, heads) applies the waiting changes first, and checks that automerge's lists
+/// have the lengths placed.
 #[derive(Debug)]
 pub struct SessionDoc {
     doc: AutoCommit,
     ops_obj: ObjId,
-    /// The chunk lists of `ops`, in order, with their lengths.
-    chunks: Vec<(ObjId, usize)>,
+    /// The op list as an automerge op id (what a change's ops name it by).
+    ops_list: automerge::legacy::OpId,
+    /// The chunk lists of `ops`, in order.
+    chunks: Vec<Chunk>,
+    actors: Actors,
     ops: Vec<Op>,
     inserted: Vec<hairbrush_core::session::OpId>,
+    /// Changes whose ops are in `ops` already, not yet applied to `doc`.
+    pending: Vec<automerge::Change>,
+    pending_hashes: std::collections::HashSet<automerge::ChangeHash>,
+    /// Times the placed ops disagreed with automerge and were rebuilt from its document.
+    repairs: u64,
+}
+
+/// One insert of a change into the op list: a new chunk list, or an encoded op into a chunk.
+#[derive(Debug, Clone)]
+pub struct ListInsert {
+    /// Its op counter (its actor is the change's).
+    pub counter: u64,
+    /// The chunk it goes into (counter, actor); `None`: it is a new chunk of the op list.
+    pub chunk: Option<(u64, automerge::ActorId)>,
+    /// The element it is inserted after; `None`: the list's head.
+    pub after: Option<(u64, automerge::ActorId)>,
+    /// The op it carries (`None` for a new chunk).
+    pub op: Option<Op>,
+}
+
+/// The inserts of `change`, if it does nothing but insert chunk lists into the op list `ops_list`
+/// and encoded ops into lists (which lists, the caller checks); otherwise why not.
+pub fn list_inserts(
+    change: &automerge::Change,
+    ops_list: &automerge::legacy::OpId,
+) -> std::result::Result<Vec<ListInsert>, String> {
+    use automerge::legacy::{ElementId, Key, ObjectId, OpType};
+    let expanded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| change.decode()))
+        .map_err(|_| "automerge could not expand it".to_string())?;
+    if expanded.operations.len() > MAX_CHANGE_OPS {
+        return Err(format!(
+            "{} ops in one change (at most {MAX_CHANGE_OPS})",
+            expanded.operations.len()
+        ));
+    }
+    let mut out = Vec::with_capacity(expanded.operations.len());
+    for (j, o) in expanded.operations.iter().enumerate() {
+        let after = match (&o.key, o.insert, o.pred.is_empty()) {
+            (Key::Seq(ElementId::Head), true, true) => None,
+            (Key::Seq(ElementId::Id(e)), true, true) => Some((e.0, e.1.clone())),
+            _ => {
+                return Err(format!(
+                    "automerge op {j} is not an insert into the op list"
+                ));
+            }
+        };
+        let counter = expanded.start_op.get() + j as u64;
+        let chunk = match &o.obj {
+            ObjectId::Id(id) if id == ops_list => {
+                if !matches!(o.action, OpType::Make(ObjType::List)) {
+                    return Err(format!(
+                        "automerge op {j} puts something other than a chunk into the op list"
+                    ));
+                }
+                out.push(ListInsert {
+                    counter,
+                    chunk: None,
+                    after,
+                    op: None,
+                });
+                continue;
+            }
+            ObjectId::Id(id) => (id.0, id.1.clone()),
+            ObjectId::Root => return Err(format!("automerge op {j} writes outside the op list")),
+        };
+        let OpType::Put(ScalarValue::Bytes(b)) = &o.action else {
+            return Err(format!("automerge op {j} does not insert bytes"));
+        };
+        let op = Op::decode(b).map_err(|e| e.to_string())?;
+        out.push(ListInsert {
+            counter,
+            chunk: Some(chunk),
+            after,
+            op: Some(op),
+        });
+    }
+    Ok(out)
+}
+
+/// Most automerge ops one change may carry.
+pub const MAX_CHANGE_OPS: usize = 4096;
+
+fn elem_of(actors: &mut Actors, id: &ObjId) -> Option<Elem> {
+    match id {
+        ObjId::Id(counter, actor, _) => Some(actors.elem(*counter, actor.to_bytes())),
+        ObjId::Root => None,
+    }
 }
 
 impl SessionDoc {
@@ -121,12 +233,31 @@ impl SessionDoc {
         doc.commit_with(CommitOptions::default().with_time(0));
         doc.set_actor(am_actor(actor));
         doc.update_diff_cursor();
+        Self::with_parts(doc, ops_obj, Vec::new(), Actors::default(), Vec::new())
+    }
+
+    fn with_parts(
+        doc: AutoCommit,
+        ops_obj: ObjId,
+        chunks: Vec<Chunk>,
+        actors: Actors,
+        ops: Vec<Op>,
+    ) -> Result<Self> {
+        let ops_list = match &ops_obj {
+            ObjId::Id(counter, actor, _) => automerge::legacy::OpId(*counter, actor.clone()),
+            ObjId::Root => return Err(SyncError::NotASession("the op list is the root".into())),
+        };
         Ok(Self {
             doc,
             ops_obj,
-            chunks: Vec::new(),
-            ops: Vec::new(),
+            ops_list,
+            chunks,
+            actors,
+            ops,
             inserted: Vec::new(),
+            pending: Vec::new(),
+            pending_hashes: Default::default(),
+            repairs: 0,
         })
     }
 
@@ -205,32 +336,9 @@ impl SessionDoc {
             Some((Value::Object(ObjType::List), id)) => id,
             _ => return Err(SyncError::NotASession("no ops list".into())),
         };
-        let mut ops = Vec::new();
-        let mut chunks = Vec::new();
-        for c in 0..doc.length(&ops_obj) {
-            let chunk = match doc.get(&ops_obj, c)? {
-                Some((Value::Object(ObjType::List), id)) => id,
-                _ => {
-                    return Err(SyncError::NotASession(format!(
-                        "element {c} of the op list is not a chunk list"
-                    )));
-                }
-            };
-            let n = doc.length(&chunk);
-            for i in 0..n {
-                let index = ops.len();
-                ops.push(decode_element(doc.get(&chunk, i)?, index)?);
-            }
-            chunks.push((chunk, n));
-        }
+        let (chunks, actors, ops) = read_op_list(&doc, &ops_obj)?;
         doc.update_diff_cursor();
-        Ok(Self {
-            doc,
-            ops_obj,
-            chunks,
-            ops,
-            inserted: Vec::new(),
-        })
+        Self::with_parts(doc, ops_obj, chunks, actors, ops)
     }
 
     /// The session id recorded in the genesis change.
@@ -289,18 +397,29 @@ impl SessionDoc {
         encoded: Vec<Vec<u8>>,
         time_s: i64,
     ) -> Result<(automerge::ChangeHash, Vec<u8>)> {
+        // Local inserts go by index: the document must hold everything placed.
+        self.flush();
+        let n = encoded.len();
         // The decoded chunk lengths mirror the document's (automerge counts visible elements one
         // by one).
-        if self.chunks.last().is_none_or(|c| c.1 >= CHUNK_OPS) {
-            let chunk = self
+        let new_chunk = self.chunks.last().is_none_or(|c| c.ops.len() >= CHUNK_OPS);
+        if new_chunk {
+            let obj = self
                 .doc
                 .insert_object(&self.ops_obj, self.chunks.len(), ObjType::List)?;
-            self.chunks.push((chunk, 0));
+            let elem = elem_of(&mut self.actors, &obj)
+                .ok_or_else(|| SyncError::Automerge("a new chunk is the root".into()))?;
+            self.chunks.push(Chunk {
+                obj,
+                elem,
+                ops: Vec::new(),
+            });
         }
-        if let Some((chunk, len)) = self.chunks.last_mut() {
+        if let Some(chunk) = self.chunks.last() {
+            let (obj, mut len) = (chunk.obj.clone(), chunk.ops.len());
             for bytes in encoded {
-                self.doc.insert(&*chunk, *len, ScalarValue::Bytes(bytes))?;
-                *len += 1;
+                self.doc.insert(&obj, len, ScalarValue::Bytes(bytes))?;
+                len += 1;
             }
         }
         self.doc
@@ -309,10 +428,22 @@ impl SessionDoc {
         // Only this change: `save_incremental` would also carry whatever arrived since the last save.
         // Uncompressed: automerge deflates changes over 256 bytes, which every replica would then
         // inflate again; storage snapshots are compressed anyway.
-        self.doc
+        let change = self
+            .doc
             .get_last_local_change()
-            .map(|c| (c.hash(), c.raw_bytes().to_vec()))
-            .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))
+            .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))?;
+        let (hash, bytes) = (change.hash(), change.raw_bytes().to_vec());
+        // The new elements are the change's ops after its chunk, by counter: they land at the end
+        // (the newest ids, after the last element).
+        let first = change.start_op().get() + u64::from(new_chunk);
+        let actor = change.actor_id().to_bytes().to_vec();
+        let elems: Vec<Elem> = (0..n as u64)
+            .map(|k| self.actors.elem(first + k, &actor))
+            .collect();
+        if let Some(chunk) = self.chunks.last_mut() {
+            chunk.ops.extend(elems);
+        }
+        Ok((hash, bytes))
     }
 
     /// Applies changes from elsewhere (`save_incremental` output, change bytes, a whole saved
@@ -320,13 +451,217 @@ impl SessionDoc {
     /// (the document should then be discarded and reloaded from storage).
     pub fn apply_changes(&mut self, bytes: &[u8]) -> Result<()> {
         let changes = parse_changes(bytes)?;
-        self.doc.apply_changes(changes)?;
-        self.absorb_patches()
+        self.apply_parsed(changes)
+    }
+
+    /// Applies changes already parsed. Same rules as [`Self::apply_changes`]. A change whose
+    /// dependencies this replica has and which only inserts ops at places it knows is placed in the
+    /// op list at once and handed to automerge later ([`SessionDoc`]); anything else goes through
+    /// automerge now, with the changes after it.
+    pub fn apply_parsed(&mut self, changes: Vec<automerge::Change>) -> Result<()> {
+        self.inserted.clear();
+        // Changes automerge holds back for missing dependencies may follow from any arrival: while
+        // there are any, everything goes through automerge.
+        let queued = !self.doc.get_missing_deps(&[]).is_empty();
+        let mut changes = changes.into_iter();
+        while let Some(change) = changes.next() {
+            if !queued && self.has_change(&change.hash()) {
+                continue;
+            }
+            let inserts = if !queued && change.deps().iter().all(|d| self.has_change(d)) {
+                list_inserts(&change, &self.ops_list)
+                    .ok()
+                    .filter(|i| self.can_place(change.actor_id(), i))
+            } else {
+                None
+            };
+            match inserts {
+                Some(inserts) => self.place(change, inserts),
+                None => {
+                    let rest: Vec<_> = std::iter::once(change).chain(changes).collect();
+                    self.flush();
+                    self.doc.apply_changes(rest)?;
+                    return self.absorb_patches();
+                }
+            }
+        }
+        if self.pending.len() >= DEFER_CHANGES {
+            self.flush();
+        }
+        Ok(())
+    }
+
+    /// Applies changes a relay has checked, with their inserts ([`list_inserts`]): each must be
+    /// new, its dependencies here, and its inserts at places this replica knows; otherwise an
+    /// error, and nothing of that change or those after it is applied.
+    pub fn apply_checked(
+        &mut self,
+        changes: Vec<(automerge::Change, Vec<ListInsert>)>,
+    ) -> Result<()> {
+        self.inserted.clear();
+        for (change, inserts) in changes {
+            if self.has_change(&change.hash()) {
+                return Err(SyncError::Automerge("a change arrived twice".into()));
+            }
+            if let Some(d) = change.deps().iter().find(|d| !self.has_change(d)) {
+                return Err(SyncError::Automerge(format!(
+                    "it depends on change {d}, which is not here"
+                )));
+            }
+            if !self.can_place(change.actor_id(), &inserts) {
+                return Err(SyncError::NotASession(
+                    "an insert names a chunk or an element that is not in the op list".into(),
+                ));
+            }
+            self.place(change, inserts);
+        }
+        if self.pending.len() >= DEFER_CHANGES {
+            self.flush();
+        }
+        Ok(())
+    }
+
+    /// Whether every insert of a change by `actor` names a chunk and a reference element this
+    /// replica has, or that an earlier insert of the same change makes.
+    fn can_place(&self, actor: &automerge::ActorId, inserts: &[ListInsert]) -> bool {
+        let own = |k: usize, id: &(u64, automerge::ActorId), chunk: bool| {
+            id.1 == *actor
+                && inserts[..k]
+                    .iter()
+                    .any(|e| e.counter == id.0 && e.chunk.is_none() == chunk)
+        };
+        inserts.iter().enumerate().all(|(k, ins)| match &ins.chunk {
+            None => ins
+                .after
+                .as_ref()
+                .is_none_or(|a| own(k, a, true) || self.find_chunk(a).is_some()),
+            Some(c) => {
+                let chunk = (!own(k, c, true)).then(|| self.find_chunk(c));
+                match (chunk, &ins.after) {
+                    // A chunk of this change: its elements come from this change too.
+                    (None, after) => after.as_ref().is_none_or(|a| own(k, a, false)),
+                    (Some(None), _) => false,
+                    (Some(Some(ci)), after) => after.as_ref().is_none_or(|a| {
+                        own(k, a, false)
+                            || self
+                                .actors
+                                .find(a.0, a.1.to_bytes())
+                                .is_some_and(|e| self.chunks[ci].ops.iter().rev().any(|x| *x == e))
+                    }),
+                }
+            }
+        })
+    }
+
+    /// The index of the chunk with element id `id`, looked for from the end.
+    fn find_chunk(&self, id: &(u64, automerge::ActorId)) -> Option<usize> {
+        let e = self.actors.find(id.0, id.1.to_bytes())?;
+        self.chunks.iter().rposition(|c| c.elem == e)
+    }
+
+    /// Places the inserts of a change [`Self::can_place`] accepted and keeps the change for
+    /// automerge.
+    fn place(&mut self, change: automerge::Change, inserts: Vec<ListInsert>) {
+        let actor = change.actor_id().clone();
+        let actor_bytes = actor.to_bytes().to_vec();
+        for ins in inserts {
+            let new = self.actors.elem(ins.counter, &actor_bytes);
+            let after = ins
+                .after
+                .as_ref()
+                .map(|(c, a)| self.actors.elem(*c, a.to_bytes()));
+            match (ins.chunk, ins.op) {
+                (None, _) => {
+                    let chunks = &self.chunks;
+                    let at =
+                        order::place(chunks.len(), |i| chunks[i].elem, after, new, &self.actors)
+                            .unwrap_or(chunks.len());
+                    self.chunks.insert(
+                        at,
+                        Chunk {
+                            obj: ObjId::Id(ins.counter, actor.clone(), usize::MAX),
+                            elem: new,
+                            ops: Vec::new(),
+                        },
+                    );
+                }
+                (Some(c), Some(op)) => {
+                    let Some(ci) = self.find_chunk(&c) else {
+                        continue;
+                    };
+                    let elems = &self.chunks[ci].ops;
+                    let at = order::place(elems.len(), |i| elems[i], after, new, &self.actors)
+                        .unwrap_or(elems.len());
+                    self.chunks[ci].ops.insert(at, new);
+                    let flat = self.chunks[..ci].iter().map(|c| c.ops.len()).sum::<usize>() + at;
+                    self.inserted.push(op.id);
+                    if flat == self.ops.len() {
+                        self.ops.push(op);
+                    } else {
+                        self.ops.insert(flat, op);
+                    }
+                }
+                (Some(_), None) => {}
+            }
+        }
+        self.pending_hashes.insert(change.hash());
+        self.pending.push(change);
+    }
+
+    /// Hands the placed changes to automerge in one call, and checks that its lists have the
+    /// lengths placed; when they do not (which would be a bug), rebuilds the op list from
+    /// automerge's document.
+    fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let changes = std::mem::take(&mut self.pending);
+        self.pending_hashes.clear();
+        // The ops are placed already: automerge need not log patches for them.
+        self.doc.reset_diff_cursor();
+        let applied = self.doc.apply_changes(changes);
+        self.doc.update_diff_cursor();
+        let agrees = applied.is_ok()
+            && self.doc.get_missing_deps(&[]).is_empty()
+            && self.doc.length(&self.ops_obj) == self.chunks.len()
+            && self
+                .chunks
+                .iter()
+                .all(|c| self.doc.length(&c.obj) == c.ops.len());
+        if !agrees {
+            self.repair();
+        }
+    }
+
+    /// Rebuilds the chunks and ops from automerge's document.
+    fn repair(&mut self) {
+        self.repairs += 1;
+        if let Ok((chunks, actors, ops)) = read_op_list(&self.doc, &self.ops_obj) {
+            let known: std::collections::HashSet<_> = self.ops.iter().map(|o| o.id).collect();
+            self.inserted = ops
+                .iter()
+                .map(|o| o.id)
+                .filter(|id| !known.contains(id))
+                .collect();
+            self.chunks = chunks;
+            self.actors = actors;
+            self.ops = ops;
+        }
+    }
+
+    /// How often this replica's placed ops disagreed with automerge's document and were rebuilt
+    /// from it (0 unless something is wrong).
+    pub fn repairs(&self) -> u64 {
+        self.repairs
+    }
+
+    /// Changes placed in the op list and not yet handed to automerge.
+    pub fn deferred(&self) -> usize {
+        self.pending.len()
     }
 
     /// Takes the patches since the last look into the decoded op list.
     fn absorb_patches(&mut self) -> Result<()> {
-        self.inserted.clear();
         let mut new_chunks = Vec::new();
         for patch in self.doc.diff_incremental() {
             let PatchAction::Insert { index, values } = patch.action else {
@@ -344,34 +679,52 @@ impl SessionDoc {
                     )));
                 }
                 for (k, (value, id, _)) in values.iter().enumerate() {
-                    if !matches!(value, Value::Object(ObjType::List)) {
-                        return Err(SyncError::NotASession(format!(
-                            "element {} of the op list is {value}, not a chunk list",
-                            index + k
-                        )));
-                    }
-                    self.chunks.insert(index + k, (id.clone(), 0));
+                    let elem = match (value, elem_of(&mut self.actors, id)) {
+                        (Value::Object(ObjType::List), Some(e)) => e,
+                        _ => {
+                            return Err(SyncError::NotASession(format!(
+                                "element {} of the op list is {value}, not a chunk list",
+                                index + k
+                            )));
+                        }
+                    };
+                    self.chunks.insert(
+                        index + k,
+                        Chunk {
+                            obj: id.clone(),
+                            elem,
+                            ops: Vec::new(),
+                        },
+                    );
                     new_chunks.push(id.clone());
                 }
                 continue;
             }
-            let Some(c) = self.chunks.iter().rposition(|(id, _)| *id == patch.obj) else {
+            let Some(c) = self.chunks.iter().rposition(|ch| ch.obj == patch.obj) else {
                 return Err(SyncError::NotASession(
                     "a change modified something outside the op list".into(),
                 ));
             };
-            if index > self.chunks[c].1 {
+            if index > self.chunks[c].ops.len() {
                 return Err(SyncError::NotASession(format!(
                     "insert at {index} past the end of chunk {c} ({})",
-                    self.chunks[c].1
+                    self.chunks[c].ops.len()
                 )));
             }
-            let flat = self.chunks[..c].iter().map(|(_, n)| n).sum::<usize>() + index;
+            let flat = self.chunks[..c]
+                .iter()
+                .map(|ch| ch.ops.len())
+                .sum::<usize>()
+                + index;
             let mut decoded = Vec::with_capacity(values.len());
-            for (k, (value, _, _)) in values.iter().enumerate() {
+            let mut elems = Vec::with_capacity(values.len());
+            for (k, (value, id, _)) in values.iter().enumerate() {
                 decoded.push(decode_value(value, flat + k)?);
+                elems.push(elem_of(&mut self.actors, id).ok_or_else(|| {
+                    SyncError::NotASession(format!("op {} is the root", flat + k))
+                })?);
             }
-            self.chunks[c].1 += decoded.len();
+            self.chunks[c].ops.splice(index..index, elems);
             self.inserted.extend(decoded.iter().map(|o| o.id));
             if flat == self.ops.len() {
                 // The usual case, an append: no tail to move (`splice` collects its input into a
@@ -385,8 +738,8 @@ impl SessionDoc {
             let have = self
                 .chunks
                 .iter()
-                .find(|(c, _)| *c == id)
-                .map_or(0, |c| c.1);
+                .find(|c| c.obj == id)
+                .map_or(0, |c| c.ops.len());
             if self.doc.length(&id) != have {
                 return Err(SyncError::NotASession(
                     "a new chunk's ops did not arrive as inserts".into(),
@@ -400,29 +753,22 @@ impl SessionDoc {
     pub fn chunk_ids(&self) -> Vec<(u64, Vec<u8>)> {
         self.chunks
             .iter()
-            .filter_map(|(id, _)| match id {
+            .filter_map(|c| match &c.obj {
                 ObjId::Id(counter, actor, _) => Some((*counter, actor.to_bytes().to_vec())),
                 ObjId::Root => None,
             })
             .collect()
     }
 
-    /// Applies changes already parsed (and, on a relay, already checked). Same rules as
-    /// [`Self::apply_changes`].
-    pub fn apply_parsed(&mut self, changes: Vec<automerge::Change>) -> Result<()> {
-        self.doc.apply_changes(changes)?;
-        self.absorb_patches()
-    }
-
-    /// The ids of the ops the last `apply_changes`, `apply_parsed`, `merge` or sync `receive` added
-    /// (in the order automerge reported them).
+    /// The ids of the ops the last `apply_changes`, `apply_parsed`, `apply_checked`, `merge` or
+    /// sync `receive` added (in the order they were placed or automerge reported them).
     pub fn last_inserted(&self) -> &[hairbrush_core::session::OpId] {
         &self.inserted
     }
 
-    /// Whether the document holds the change with this hash.
+    /// Whether the document holds the change with this hash (placed or applied).
     pub fn has_change(&mut self, hash: &automerge::ChangeHash) -> bool {
-        self.doc.get_change_meta_by_hash(hash).is_some()
+        self.pending_hashes.contains(hash) || self.doc.get_change_meta_by_hash(hash).is_some()
     }
 
     /// Each actor's highest change sequence number in the document, and the hashes of all its
@@ -434,6 +780,7 @@ impl SessionDoc {
         std::collections::BTreeMap<Vec<u8>, u64>,
         Vec<automerge::ChangeHash>,
     ) {
+        self.flush();
         let mut seqs = std::collections::BTreeMap::new();
         let mut hashes = Vec::new();
         for meta in self.doc.get_changes_meta(&[]) {
@@ -444,29 +791,34 @@ impl SessionDoc {
         (seqs, hashes)
     }
 
-    /// Changes that are waiting for dependencies this document lacks.
+    /// Changes that are waiting for dependencies this document lacks (a placed change never is:
+    /// its dependencies were here).
     pub fn missing_deps(&mut self) -> Vec<automerge::ChangeHash> {
         self.doc.get_missing_deps(&[])
     }
 
     /// The whole document, compacted.
     pub fn save(&mut self) -> Vec<u8> {
+        self.flush();
         self.doc.save()
     }
 
     /// A copy of the automerge document alone, to save elsewhere while this replica goes on: a
     /// relay snapshots a room this way, off the room's task.
-    pub fn copy(&self) -> DocCopy {
+    pub fn copy(&mut self) -> DocCopy {
+        self.flush();
         DocCopy(self.doc.clone())
     }
 
     /// Current heads.
     pub fn heads(&mut self) -> Vec<automerge::ChangeHash> {
+        self.flush();
         self.doc.get_heads()
     }
 
     /// Changes this replica has that a peer at `heads` lacks, as change bytes.
     pub fn changes_since(&mut self, heads: &[automerge::ChangeHash]) -> Vec<Vec<u8>> {
+        self.flush();
         self.doc
             .get_changes(heads)
             .into_iter()
@@ -481,9 +833,51 @@ impl SessionDoc {
 
     /// Merges another replica's document into this one.
     pub fn merge(&mut self, other: &mut SessionDoc) -> Result<()> {
+        self.flush();
+        other.flush();
+        self.inserted.clear();
         self.doc.merge(&mut other.doc)?;
         self.absorb_patches()
     }
+}
+
+/// The chunks, their elements and the decoded ops of the op list `ops_obj` of `doc`.
+fn read_op_list(doc: &AutoCommit, ops_obj: &ObjId) -> Result<(Vec<Chunk>, Actors, Vec<Op>)> {
+    let mut ops = Vec::new();
+    let mut chunks = Vec::new();
+    let mut actors = Actors::default();
+    for c in 0..doc.length(ops_obj) {
+        let (obj, elem) = match doc.get(ops_obj, c)? {
+            Some((Value::Object(ObjType::List), id)) => match elem_of(&mut actors, &id) {
+                Some(e) => (id, e),
+                None => return Err(SyncError::NotASession("a chunk is the root".into())),
+            },
+            _ => {
+                return Err(SyncError::NotASession(format!(
+                    "element {c} of the op list is not a chunk list"
+                )));
+            }
+        };
+        let n = doc.length(&obj);
+        let mut elems = Vec::with_capacity(n);
+        for i in 0..n {
+            let index = ops.len();
+            let element = doc.get(&obj, i)?;
+            if let Some(e) = element
+                .as_ref()
+                .and_then(|(_, id)| elem_of(&mut actors, id))
+            {
+                elems.push(e);
+            }
+            ops.push(decode_element(element, index)?);
+        }
+        chunks.push(Chunk {
+            obj,
+            elem,
+            ops: elems,
+        });
+    }
+    Ok((chunks, actors, ops))
 }
 
 /// Splits bytes into automerge change chunks (magic, checksum, type, LEB128 length, body) and parses
@@ -585,6 +979,7 @@ impl SyncPeer {
 
     /// The next message for the peer, if any.
     pub fn generate(&mut self, doc: &mut SessionDoc) -> Option<Vec<u8>> {
+        doc.flush();
         doc.doc
             .sync()
             .generate_sync_message(&mut self.state)
@@ -601,6 +996,8 @@ impl SyncPeer {
         }
         let message = sync::Message::decode(message)
             .map_err(|e| SyncError::Automerge(format!("invalid sync message: {e}")))?;
+        doc.flush();
+        doc.inserted.clear();
         let before = doc.ops.len();
         doc.doc
             .sync()

@@ -22,9 +22,9 @@
 
 use crate::persist::{Grant, LoadedSession, LogStore, Role, load_session, snapshot_in_background};
 use crate::protocol::{MAX_FRAME_BYTES, MAX_MESSAGE_BYTES, Message, Presence, close};
-use crate::{SessionDoc, SyncPeer, parse_changes};
+use crate::{ListInsert, SessionDoc, SyncPeer, list_inserts, parse_changes};
 use automerge::ChangeHash;
-use automerge::legacy::{Key, ObjectId, OpType};
+use automerge::legacy::OpType;
 use futures_util::{Sink, SinkExt, Stream, StreamExt};
 use hairbrush_core::session::{ActorId, Op, OpBody, OpId, admit};
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
@@ -875,12 +875,16 @@ fn remove_room<S>(inner: &Inner<S>, id: &str, me: &mpsc::Sender<RoomCmd>) {
 /// The change bytes the relay forwards in one message at most (a single larger change goes alone).
 const FORWARD_FRAME_BYTES: usize = MAX_MESSAGE_BYTES / 4;
 
+/// A checked change and its inserts into the op list, to apply.
+type ToApply = (automerge::Change, Vec<ListInsert>);
+
 /// What the checks of one `Changes` message found.
 #[derive(Default)]
 struct Checked {
     /// The fresh changes, in message order.
     fresh: Vec<Admitted>,
-    to_apply: Vec<automerge::Change>,
+    /// The fresh changes with their inserts, to apply.
+    to_apply: Vec<ToApply>,
     /// Their ops, in message order.
     new_ops: Vec<Op>,
     hashes: HashSet<ChangeHash>,
@@ -895,7 +899,7 @@ struct Checked {
 struct Staged {
     /// The messages, for the one-by-one retry when the batch does not apply.
     messages: Vec<StagedMessage>,
-    changes: Vec<automerge::Change>,
+    changes: Vec<ToApply>,
     new_ops: Vec<Op>,
     admitted: Vec<Admitted>,
 }
@@ -1342,19 +1346,13 @@ impl<S: LogStore> Room<S> {
 
     /// Applies checked changes to the in-memory document and checks what automerge made of them.
     /// An error means the document was touched: the room must reload.
-    fn apply_checked(
-        &mut self,
-        to_apply: Vec<automerge::Change>,
-        new_ops: &[Op],
-    ) -> Result<(), String> {
+    fn apply_checked(&mut self, to_apply: Vec<ToApply>, new_ops: &[Op]) -> Result<(), String> {
         let before = self.loaded.doc.ops().len();
-        let hashes: Vec<ChangeHash> = to_apply.iter().map(|c| c.hash()).collect();
-        if let Err(e) = self.loaded.doc.apply_parsed(to_apply) {
+        let hashes: Vec<ChangeHash> = to_apply.iter().map(|c| c.0.hash()).collect();
+        if let Err(e) = self.loaded.doc.apply_checked(to_apply) {
             return Err(format!("the changes do not apply: {e}"));
         }
-        if self.loaded.doc.ops().len() != before + new_ops.len()
-            || !self.loaded.doc.missing_deps().is_empty()
-        {
+        if self.loaded.doc.ops().len() != before + new_ops.len() {
             return Err("the changes did not insert the ops they carry".into());
         }
         // The document holds them now, whatever the reference rules say (a refusal reloads the
@@ -1370,12 +1368,7 @@ impl<S: LogStore> Room<S> {
         &mut self,
         checked: Checked,
         batch_hashes: &mut HashSet<ChangeHash>,
-    ) -> (
-        Vec<Admitted>,
-        Vec<automerge::Change>,
-        Vec<Op>,
-        Vec<ChangeHash>,
-    ) {
+    ) -> (Vec<Admitted>, Vec<ToApply>, Vec<Op>, Vec<ChangeHash>) {
         for op in &checked.new_ops {
             self.op_ids.insert(op.id);
             self.actor_users
@@ -1428,7 +1421,7 @@ impl<S: LogStore> Room<S> {
                 checked.dups.push(hash);
                 continue;
             }
-            let ops = self
+            let (ops, inserts) = self
                 .check_change(
                     user,
                     role,
@@ -1448,7 +1441,7 @@ impl<S: LogStore> Room<S> {
                 n_ops: ops.len() as i64,
             });
             checked.new_ops.extend(ops);
-            checked.to_apply.push(change);
+            checked.to_apply.push((change, inserts));
         }
         Ok(checked)
     }
@@ -1465,7 +1458,7 @@ impl<S: LogStore> Room<S> {
         seqs: &mut HashMap<Vec<u8>, u64>,
         ids_in_message: &mut HashSet<OpId>,
         new_chunks: &mut Vec<(u64, Vec<u8>)>,
-    ) -> Result<Vec<Op>, String> {
+    ) -> Result<(Vec<Op>, Vec<ListInsert>), String> {
         for dep in change.deps() {
             if !batch_hashes.contains(dep)
                 && !message_hashes.contains(dep)
@@ -1508,51 +1501,21 @@ impl<S: LogStore> Room<S> {
                 last + 1
             ));
         }
-        let expanded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| change.decode()))
-            .map_err(|_| "automerge could not expand it".to_string())?;
-        if expanded.operations.len() > 4096 {
-            return Err(format!(
-                "{} ops in one change (at most 4096)",
-                expanded.operations.len()
-            ));
-        }
-        let list = ObjectId::Id(self.list_obj.clone());
-        let change_actor = change.actor_id().clone();
-        let mut ops: Vec<Op> = Vec::with_capacity(expanded.operations.len());
-        for (j, o) in expanded.operations.iter().enumerate() {
-            if !o.insert || !matches!(o.key, Key::Seq(_)) || !o.pred.is_empty() {
-                return Err(format!(
-                    "automerge op {j} is not an insert into the op list"
-                ));
-            }
-            if o.obj == list {
+        let inserts = list_inserts(change, &self.list_obj)?;
+        let mut ops: Vec<Op> = Vec::with_capacity(inserts.len());
+        for (j, ins) in inserts.iter().enumerate() {
+            let Some(chunk) = &ins.chunk else {
                 // A new chunk of the op list.
-                if !matches!(o.action, OpType::Make(automerge::ObjType::List)) {
-                    return Err(format!(
-                        "automerge op {j} puts something other than a chunk into the op list"
-                    ));
-                }
-                let id = (
-                    expanded.start_op.get() + j as u64,
-                    change_actor.to_bytes().to_vec(),
-                );
-                new_chunks.push(id);
+                new_chunks.push((ins.counter, actor_bytes.clone()));
                 continue;
-            }
-            let in_chunk = match &o.obj {
-                ObjectId::Id(automerge::legacy::OpId(counter, actor)) => {
-                    let key = (*counter, actor.to_bytes().to_vec());
-                    self.chunks.contains(&key) || new_chunks.contains(&key)
-                }
-                ObjectId::Root => false,
             };
-            if !in_chunk {
+            let key = (chunk.0, chunk.1.to_bytes().to_vec());
+            if !self.chunks.contains(&key) && !new_chunks.contains(&key) {
                 return Err(format!("automerge op {j} writes outside the op list"));
             }
-            let OpType::Put(automerge::ScalarValue::Bytes(b)) = &o.action else {
+            let Some(op) = &ins.op else {
                 return Err(format!("automerge op {j} does not insert bytes"));
             };
-            let op = Op::decode(b).map_err(|e| e.to_string())?;
             if op.id.actor.0 != actor {
                 return Err(format!(
                     "op {} claims another actor than its change's {}",
@@ -1578,15 +1541,15 @@ impl<S: LogStore> Room<S> {
                 ));
             }
             if let Some(admission) = &self.inner.admission {
-                admission(&op).map_err(|e| format!("op {}: {e}", op.id))?;
+                admission(op).map_err(|e| format!("op {}: {e}", op.id))?;
             }
-            ops.push(op);
+            ops.push(op.clone());
         }
         if ops.is_empty() {
             return Err("it carries no ops".into());
         }
         seqs.insert(actor_bytes, change.seq());
-        Ok(ops)
+        Ok((ops, inserts))
     }
 }
 

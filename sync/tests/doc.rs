@@ -128,3 +128,114 @@ fn corrupt_bytes_are_refused_and_change_nothing() {
     let mut other = automerge::AutoCommit::new();
     assert!(SessionDoc::load(&other.save(), ana).is_err());
 }
+
+/// Changes placed in the op list before automerge applies them ([`SessionDoc::apply_parsed`]) land
+/// where automerge puts them: many actors insert concurrently (into the same chunk, and new chunks
+/// at once), the changes arrive in random causal orders and batches, and the placed order equals
+/// the order of a document automerge loads from the same changes, before and after the waiting
+/// changes are applied; changes that arrive before their dependencies go through automerge.
+#[test]
+fn placed_changes_land_where_automerge_puts_them() {
+    use hairbrush_core::rng::SplitMix64;
+    use std::collections::{BTreeMap, BTreeSet};
+    for seed in 0..6u64 {
+        let mut rng = SplitMix64::new(seed);
+        // Actor ids with random bytes, so that their byte order is unrelated to anything else.
+        let actors: Vec<ActorId> = (0..5)
+            .map(|_| {
+                let mut b = [0u8; 16];
+                for x in &mut b {
+                    *x = rng.below(256) as u8;
+                }
+                ActorId(b)
+            })
+            .collect();
+        let mut docs: Vec<SessionDoc> = actors
+            .iter()
+            .map(|a| SessionDoc::new("placed", *a).expect("doc"))
+            .collect();
+        let mut makers: Vec<OpMaker> = actors.iter().map(|a| OpMaker::new(*a)).collect();
+        // Past one chunk (128 ops), so that chunks are made concurrently too.
+        for k in 0..420u32 {
+            let a = rng.below(docs.len());
+            if rng.below(6) == 0 {
+                let b = (a + 1 + rng.below(docs.len() - 1)) % docs.len();
+                let (x, y) = if a < b {
+                    let (l, r) = docs.split_at_mut(b);
+                    (&mut l[a], &mut r[0])
+                } else {
+                    let (l, r) = docs.split_at_mut(a);
+                    (&mut r[0], &mut l[b])
+                };
+                x.merge(y).expect("merges");
+                makers[a] = OpMaker::resume(actors[a], x.ops());
+            }
+            let n = 1 + rng.below(3) as u32;
+            let ops: Vec<Op> = (0..n)
+                .map(|j| stroke_op(&mut makers[a], &format!("u{a}"), k * 4 + j))
+                .collect();
+            docs[a].append(&ops).expect("append");
+        }
+        // Every change once, by hash.
+        let mut all: BTreeMap<[u8; 32], automerge::Change> = BTreeMap::new();
+        for d in &mut docs {
+            for bytes in d.all_changes() {
+                for c in hairbrush_sync::parse_changes(&bytes).expect("parses") {
+                    all.insert(c.hash().0, c);
+                }
+            }
+        }
+        let mut reference = SessionDoc::load_with_changes(
+            None,
+            all.values().map(|c| c.raw_bytes()),
+            ActorId::for_name("reference"),
+        )
+        .expect("loads");
+        let ids = |d: &SessionDoc| d.ops().iter().map(|o| o.id).collect::<Vec<_>>();
+        // A replica that receives them in a random causal order, in random batches.
+        let mut replica = SessionDoc::new("placed", ActorId::for_name("replica")).expect("doc");
+        let mut delivered: BTreeSet<[u8; 32]> = BTreeSet::new();
+        let genesis = replica.all_changes();
+        for c in hairbrush_sync::parse_changes(&genesis[0]).expect("parses") {
+            delivered.insert(c.hash().0);
+        }
+        let mut placed_before_flush = 0;
+        while delivered.len() < all.len() {
+            // Now and then one whose dependencies have not arrived (automerge holds it back).
+            let early = rng.below(12) == 0;
+            let ready: Vec<[u8; 32]> = all
+                .iter()
+                .filter(|(h, c)| {
+                    !delivered.contains(*h)
+                        && (early || c.deps().iter().all(|d| delivered.contains(&d.0)))
+                })
+                .map(|(h, _)| *h)
+                .collect();
+            let mut batch = Vec::new();
+            for _ in 0..1 + rng.below(4) {
+                let h = ready[rng.below(ready.len())];
+                if delivered.insert(h) {
+                    batch.push(all[&h].clone());
+                }
+            }
+            replica.apply_parsed(batch).expect("applies");
+            placed_before_flush = placed_before_flush.max(replica.deferred());
+            if rng.below(40) == 0 {
+                // Something that needs automerge's document: the waiting changes are applied.
+                replica.heads();
+                assert_eq!(replica.deferred(), 0);
+            }
+        }
+        assert!(placed_before_flush > 0, "seed {seed}: nothing was deferred");
+        assert_eq!(
+            ids(&replica),
+            ids(&reference),
+            "seed {seed}: the placed order differs"
+        );
+        // Once automerge has them all, the same document and no repair.
+        assert_eq!(replica.heads(), reference.heads());
+        assert_eq!(replica.repairs(), 0, "seed {seed}");
+        let reloaded = SessionDoc::load(&replica.save(), ActorId::for_name("x")).expect("loads");
+        assert_eq!(ids(&reloaded), ids(&reference), "seed {seed}");
+    }
+}
