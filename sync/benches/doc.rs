@@ -71,6 +71,52 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+    // What a load-test replica does each time it sends: seven changes from others arrived since its
+    // last op (placed at once), then its own op (which hands the seven to automerge first). Per
+    // cycle, on documents of growing size.
+    let mut group = c.benchmark_group("replica_cycle");
+    for n in [1000u32, 4000] {
+        let (ana, bo) = (ActorId::for_name("ana"), ActorId::for_name("bo"));
+        let mut a = SessionDoc::new("bench", ana).expect("doc");
+        let mut ma = OpMaker::new(ana);
+        let mut history = Vec::new();
+        for k in 0..n {
+            history.push(a.append(&[stroke_op(&mut ma, "ana", k)]).expect("append"));
+        }
+        let next: Vec<Vec<u8>> = (0..7 * 400)
+            .map(|k| {
+                a.append(&[stroke_op(&mut ma, "ana", n + k)])
+                    .expect("append")
+            })
+            .collect();
+        let mut base = SessionDoc::new("bench", bo).expect("doc");
+        for ch in &history {
+            base.apply_changes(ch).expect("apply");
+        }
+        let base = base.save();
+        group.bench_with_input(BenchmarkId::new("seven_then_own", n), &n, |bench, _| {
+            bench.iter_custom(|iters| {
+                let mut replica = SessionDoc::load(&base, bo).expect("load");
+                let mut mb = OpMaker::resume(bo, replica.ops());
+                let k = (iters as usize).clamp(1, next.len() / 7);
+                let t = std::time::Instant::now();
+                for (j, seven) in next.chunks(7).take(k).enumerate() {
+                    let mut parsed = Vec::with_capacity(7);
+                    for ch in seven {
+                        parsed.extend(parse_changes(ch).expect("parse"));
+                    }
+                    replica.apply_parsed(parsed).expect("apply");
+                    black_box(
+                        replica
+                            .append(&[stroke_op(&mut mb, "bo", j as u32)])
+                            .expect("append"),
+                    );
+                }
+                t.elapsed().mul_f64(iters as f64 / k as f64)
+            })
+        });
+    }
+    group.finish();
     // A snapshot: saving the whole document (what a relay stores every 1,000 ops), against copying
     // it (what the room's task pays when the save runs on another thread).
     let mut group = c.benchmark_group("snapshot");

@@ -133,6 +133,8 @@ pub struct SessionDoc {
     /// Changes whose ops are in `ops` already, not yet applied to `doc`.
     pending: Vec<automerge::Change>,
     pending_hashes: std::collections::HashSet<automerge::ChangeHash>,
+    /// The chunks those changes make or insert into.
+    pending_chunks: Vec<Elem>,
     /// Times the placed ops disagreed with automerge and were rebuilt from its document.
     repairs: u64,
 }
@@ -257,6 +259,7 @@ impl SessionDoc {
             inserted: Vec::new(),
             pending: Vec::new(),
             pending_hashes: Default::default(),
+            pending_chunks: Vec::new(),
             repairs: 0,
         })
     }
@@ -593,6 +596,10 @@ impl SessionDoc {
                     let at = order::place(elems.len(), |i| elems[i], after, new, &self.actors)
                         .unwrap_or(elems.len());
                     self.chunks[ci].ops.insert(at, new);
+                    let chunk = self.chunks[ci].elem;
+                    if !self.pending_chunks.contains(&chunk) {
+                        self.pending_chunks.push(chunk);
+                    }
                     let flat = self.chunks[..ci].iter().map(|c| c.ops.len()).sum::<usize>() + at;
                     self.inserted.push(op.id);
                     if flat == self.ops.len() {
@@ -616,6 +623,7 @@ impl SessionDoc {
             return;
         }
         let changes = std::mem::take(&mut self.pending);
+        let touched = std::mem::take(&mut self.pending_chunks);
         self.pending_hashes.clear();
         // The ops are placed already: automerge need not log patches for them.
         self.doc.reset_diff_cursor();
@@ -624,10 +632,12 @@ impl SessionDoc {
         let agrees = applied.is_ok()
             && self.doc.get_missing_deps(&[]).is_empty()
             && self.doc.length(&self.ops_obj) == self.chunks.len()
-            && self
-                .chunks
-                .iter()
-                .all(|c| self.doc.length(&c.obj) == c.ops.len());
+            && touched.iter().all(|e| {
+                self.chunks
+                    .iter()
+                    .rfind(|c| c.elem == *e)
+                    .is_some_and(|c| self.doc.length(&c.obj) == c.ops.len())
+            });
         if !agrees {
             self.repair();
         }
