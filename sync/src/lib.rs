@@ -135,8 +135,21 @@ pub struct SessionDoc {
     pending_hashes: std::collections::HashSet<automerge::ChangeHash>,
     /// The chunks those changes make or insert into.
     pending_chunks: Vec<Elem>,
+    /// Known after a change made through automerge, until automerge applies changes itself.
+    local: Option<LocalClock>,
     /// Times the placed ops disagreed with automerge and were rebuilt from its document.
     repairs: u64,
+}
+
+/// What a local change needs from the document, kept up to date with the changes placed in it:
+/// the heads, the largest op counter, this replica's actor's last seq ([`SessionDoc`]).
+#[derive(Debug, Clone)]
+struct LocalClock {
+    heads: Vec<automerge::ChangeHash>,
+    max_op: u64,
+    seq: u64,
+    /// The actor's last change (a transaction depends on it even when it is no head).
+    last: automerge::ChangeHash,
 }
 
 /// One insert of a change into the op list: a new chunk list, or an encoded op into a chunk.
@@ -260,6 +273,7 @@ impl SessionDoc {
             pending: Vec::new(),
             pending_hashes: Default::default(),
             pending_chunks: Vec::new(),
+            local: None,
             repairs: 0,
         })
     }
@@ -380,9 +394,113 @@ impl SessionDoc {
             })?);
         }
         let time = ops.last().map_or(0, |o| (o.time_ms / 1000) as i64);
+        if let Some(made) = self.commit_placed(ops, &encoded, time) {
+            return Ok(made);
+        }
         let change = self.commit_encoded(encoded, time)?;
         self.ops.extend(ops.iter().cloned());
         Ok(change)
+    }
+
+    /// A local change made without automerge's transaction, when this replica knows its heads,
+    /// its largest op counter and its actor's last seq (the [`LocalClock`]): the change is built
+    /// with automerge's own encoder from the inserts a transaction would make (after the last
+    /// element of the last chunk, a new chunk when it is full), so its bytes are those a
+    /// transaction gives, and placed like a change that arrived. A transaction would first hand
+    /// every placed change to automerge (its inserts go by index), which costs most of a local
+    /// change. `None`: not possible now (the caller commits through automerge).
+    fn commit_placed(
+        &mut self,
+        ops: &[Op],
+        encoded: &[Vec<u8>],
+        time_s: i64,
+    ) -> Option<(automerge::ChangeHash, Vec<u8>)> {
+        use automerge::legacy::{ElementId, Key, ObjectId, OpId as AmOpId, OpType, SortedVec};
+        let clock = self.local.clone()?;
+        if ops.is_empty() {
+            return None;
+        }
+        let actor = self.doc.get_actor().clone();
+        let id_of = |actors: &Actors, e: Elem| {
+            actors
+                .bytes(e)
+                .map(|b| AmOpId(e.counter, automerge::ActorId::from(b)))
+        };
+        let start_op = clock.max_op.checked_add(1)?;
+        let new_chunk = self.chunks.last().is_none_or(|c| c.ops.len() >= CHUNK_OPS);
+        let mut operations = Vec::with_capacity(encoded.len() + 1);
+        let mut inserts = Vec::with_capacity(encoded.len() + 1);
+        let (chunk, mut after) = if new_chunk {
+            let after = match self.chunks.last() {
+                Some(c) => Some(id_of(&self.actors, c.elem)?),
+                None => None,
+            };
+            operations.push(automerge::legacy::Op {
+                action: OpType::Make(ObjType::List),
+                obj: ObjectId::Id(self.ops_list.clone()),
+                key: Key::Seq(after.clone().map_or(ElementId::Head, ElementId::Id)),
+                pred: SortedVec::new(),
+                insert: true,
+            });
+            inserts.push(ListInsert {
+                counter: start_op,
+                chunk: None,
+                after: after.map(|a| (a.0, a.1)),
+                op: None,
+            });
+            (AmOpId(start_op, actor.clone()), None)
+        } else {
+            let last = self.chunks.last()?;
+            let after = match last.ops.last() {
+                Some(e) => Some(id_of(&self.actors, *e)?),
+                None => None,
+            };
+            (id_of(&self.actors, last.elem)?, after)
+        };
+        for (k, (bytes, op)) in encoded.iter().zip(ops).enumerate() {
+            let counter = start_op + u64::from(new_chunk) + k as u64;
+            operations.push(automerge::legacy::Op {
+                action: OpType::Put(ScalarValue::Bytes(bytes.clone())),
+                obj: ObjectId::Id(chunk.clone()),
+                key: Key::Seq(after.clone().map_or(ElementId::Head, ElementId::Id)),
+                pred: SortedVec::new(),
+                insert: true,
+            });
+            inserts.push(ListInsert {
+                counter,
+                chunk: Some((chunk.0, chunk.1.clone())),
+                after: after.map(|a| (a.0, a.1)),
+                op: Some(op.clone()),
+            });
+            after = Some(AmOpId(counter, actor.clone()));
+        }
+        let expanded = automerge::ExpandedChange {
+            operations,
+            actor_id: actor.clone(),
+            hash: None,
+            seq: clock.seq + 1,
+            start_op: std::num::NonZeroU64::new(start_op)?,
+            time: time_s,
+            message: None,
+            // As a transaction does: the heads, and the actor's last change.
+            deps: if clock.heads.contains(&clock.last) {
+                clock.heads
+            } else {
+                clock.heads.into_iter().chain([clock.last]).collect()
+            },
+            extra_bytes: Vec::new(),
+            author: None,
+        };
+        let change = std::panic::catch_unwind(|| automerge::Change::from(expanded)).ok()?;
+        let made = (change.hash(), change.raw_bytes().to_vec());
+        // Not an arrival: the placed ops are not `last_inserted`.
+        let inserted = std::mem::take(&mut self.inserted);
+        self.place(change, inserts);
+        self.inserted = inserted;
+        if self.pending.len() >= DEFER_CHANGES {
+            self.flush();
+        }
+        Some(made)
     }
 
     /// Appends already encoded ops without checking them, as one change; returns its bytes. Only
@@ -436,6 +554,12 @@ impl SessionDoc {
             .get_last_local_change()
             .ok_or_else(|| SyncError::Automerge("the change was not recorded".into()))?;
         let (hash, bytes) = (change.hash(), change.raw_bytes().to_vec());
+        self.local = Some(LocalClock {
+            heads: vec![hash],
+            max_op: change.max_op(),
+            seq: change.seq(),
+            last: hash,
+        });
         // The new elements are the change's ops after its chunk, by counter: they land at the end
         // (the newest ids, after the last element).
         let first = change.start_op().get() + u64::from(new_chunk);
@@ -483,6 +607,7 @@ impl SessionDoc {
                 None => {
                     let rest: Vec<_> = std::iter::once(change).chain(changes).collect();
                     self.flush();
+                    self.local = None;
                     self.doc.apply_changes(rest)?;
                     return self.absorb_patches();
                 }
@@ -611,6 +736,21 @@ impl SessionDoc {
                 (Some(_), None) => {}
             }
         }
+        let ours = change.actor_id() == self.doc.get_actor();
+        if let Some(clock) = &mut self.local {
+            if ours && change.seq() != clock.seq + 1 {
+                self.local = None;
+            } else {
+                clock.heads.retain(|h| !change.deps().contains(h));
+                clock.heads.push(change.hash());
+                clock.heads.sort_unstable();
+                clock.max_op = clock.max_op.max(change.max_op());
+                if ours {
+                    clock.seq = change.seq();
+                    clock.last = change.hash();
+                }
+            }
+        }
         self.pending_hashes.insert(change.hash());
         self.pending.push(change);
     }
@@ -640,12 +780,19 @@ impl SessionDoc {
             });
         if !agrees {
             self.repair();
+        } else if self.local.as_ref().is_some_and(|c| {
+            let mut heads = self.doc.get_heads();
+            heads.sort_unstable();
+            c.heads != heads
+        }) {
+            self.local = None;
         }
     }
 
     /// Rebuilds the chunks and ops from automerge's document.
     fn repair(&mut self) {
         self.repairs += 1;
+        self.local = None;
         if let Ok((chunks, actors, ops)) = read_op_list(&self.doc, &self.ops_obj) {
             let known: std::collections::HashSet<_> = self.ops.iter().map(|o| o.id).collect();
             self.inserted = ops
@@ -846,6 +993,7 @@ impl SessionDoc {
         self.flush();
         other.flush();
         self.inserted.clear();
+        self.local = None;
         self.doc.merge(&mut other.doc)?;
         self.absorb_patches()
     }
@@ -1008,6 +1156,7 @@ impl SyncPeer {
             .map_err(|e| SyncError::Automerge(format!("invalid sync message: {e}")))?;
         doc.flush();
         doc.inserted.clear();
+        doc.local = None;
         let before = doc.ops.len();
         doc.doc
             .sync()

@@ -50,6 +50,11 @@ impl Actors {
         self.index.get(actor).map(|&actor| Elem { counter, actor })
     }
 
+    /// The bytes of an element's actor.
+    pub(crate) fn bytes(&self, e: Elem) -> Option<&[u8]> {
+        self.bytes.get(e.actor as usize).map(|b| &b[..])
+    }
+
     /// Automerge's order of op ids: the counter, then the actor's bytes.
     pub(crate) fn cmp(&self, a: Elem, b: Elem) -> Ordering {
         a.counter.cmp(&b.counter).then_with(|| {

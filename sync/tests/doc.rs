@@ -239,3 +239,75 @@ fn placed_changes_land_where_automerge_puts_them() {
         assert_eq!(ids(&reloaded), ids(&reference), "seed {seed}");
     }
 }
+
+/// A local change made beside automerge's transaction (while changes that arrived wait to be
+/// applied) has the bytes a transaction gives for the same op on a replica holding the same
+/// changes, so other replicas, the relay and a reload see the same change either way.
+#[test]
+fn a_local_change_made_beside_automerge_has_the_bytes_of_a_transaction() {
+    use hairbrush_core::rng::SplitMix64;
+    let ana = ActorId::for_name("ana");
+    for seed in 0..3u64 {
+        let mut rng = SplitMix64::new(seed);
+        let others: Vec<ActorId> = (0..3)
+            .map(|k| ActorId::for_name(&format!("other{seed}-{k}")))
+            .collect();
+        let mut remote: Vec<SessionDoc> = others
+            .iter()
+            .map(|a| SessionDoc::new("local", *a).expect("doc"))
+            .collect();
+        let mut makers: Vec<OpMaker> = others.iter().map(|a| OpMaker::new(*a)).collect();
+        let mut local = SessionDoc::new("local", ana).expect("doc");
+        let mut mine = OpMaker::new(ana);
+        // Every change the local replica holds, genesis first.
+        let mut held: Vec<Vec<u8>> = local.all_changes();
+        let mut fast = 0;
+        for k in 0..320u32 {
+            // Others write, sometimes after hearing from the local replica.
+            let r = rng.below(remote.len());
+            if rng.below(3) == 0 {
+                for bytes in &held {
+                    remote[r].apply_changes(bytes).expect("applies");
+                }
+                makers[r] = OpMaker::resume(others[r], remote[r].ops());
+            }
+            let op = stroke_op(&mut makers[r], &format!("o{r}"), 1000 + k);
+            remote[r].append(&[op]).expect("append");
+            if rng.below(4) > 0 {
+                // Remote changes arrive in their causal order: everything of that replica.
+                for bytes in remote[r].all_changes() {
+                    if !held.contains(&bytes) {
+                        local.apply_changes(&bytes).expect("applies");
+                        held.push(bytes);
+                    }
+                }
+            }
+            // The same op on a replica that holds the same changes, through a transaction.
+            let mut twin = SessionDoc::load_with_changes(None, held.iter().map(Vec::as_slice), ana)
+                .expect("loads");
+            let ops: Vec<Op> = (0..1 + rng.below(2) as u32)
+                .map(|j| stroke_op(&mut mine, "ana", k * 4 + j))
+                .collect();
+            let made = local.append(&ops).expect("append");
+            if local.deferred() > 0 {
+                fast += 1;
+            }
+            let through_automerge = twin.append(&ops).expect("append");
+            assert_eq!(
+                made, through_automerge,
+                "seed {seed}, op {k}: different change bytes"
+            );
+            held.push(made);
+            let ids = |d: &SessionDoc| d.ops().iter().map(|o| o.id).collect::<Vec<_>>();
+            assert_eq!(ids(&local), ids(&twin), "seed {seed}, op {k}");
+        }
+        assert!(
+            fast > 100,
+            "seed {seed}: only {fast} local changes were made beside automerge"
+        );
+        // Automerge reloads what it saved (it checks every change's hash against its ops).
+        let reloaded = SessionDoc::load(&local.save(), ana).expect("reloads");
+        assert_eq!(reloaded.ops().len(), local.ops().len());
+        assert_eq!(local.repairs(), 0);
+    }
+}
