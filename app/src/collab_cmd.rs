@@ -42,6 +42,10 @@ pub struct ServeArgs {
     /// Worker threads (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Every this many seconds, one JSON line of the relay's counters and latency histograms on
+    /// stderr (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    pub stats_every: f64,
 }
 
 /// `token` commands.
@@ -203,10 +207,51 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         println!("listening on ws://{addr}");
         use std::io::Write as _;
         let _ = std::io::stdout().flush();
+        if args.stats_every.is_finite() && args.stats_every > 0.0 {
+            let (relay, every) = (relay.clone(), Duration::from_secs_f64(args.stats_every));
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(every);
+                tick.tick().await;
+                loop {
+                    tick.tick().await;
+                    eprintln!("{}", relay_stats_json(relay.stats()));
+                }
+            });
+        }
         tokio::select! {
             r = relay.serve(listener) => r.context("accepting connections"),
             _ = tokio::signal::ctrl_c() => Ok(()),
         }
+    })
+}
+
+/// The relay's counters and histograms as one JSON object (`serve --stats-every`).
+pub fn relay_stats_json(stats: &hairbrush_sync::relay::RelayStats) -> serde_json::Value {
+    use hairbrush_sync::relay::{HISTOGRAM_EDGES_US, Histogram};
+    use std::sync::atomic::Ordering::Relaxed;
+    let histogram = |h: &Histogram| {
+        let mut buckets = serde_json::Map::new();
+        for (k, c) in h.counts().iter().enumerate() {
+            let name = match HISTOGRAM_EDGES_US.get(k) {
+                Some(e) => format!("le{e}"),
+                None => "over".to_string(),
+            };
+            buckets.insert(name, json!(c));
+        }
+        json!({"n": h.n(), "sum_us": h.sum_us(), "max_us": h.max_us(),
+            "p50_le_us": h.quantile_edge_us(0.5), "p99_le_us": h.quantile_edge_us(0.99),
+            "buckets_us": buckets})
+    };
+    json!({
+        "connections": stats.connections.load(Relaxed),
+        "refused_handshakes": stats.refused_handshakes.load(Relaxed),
+        "changes_stored": stats.changes_stored.load(Relaxed),
+        "changes_refused": stats.changes_refused.load(Relaxed),
+        "slow_peers": stats.slow_peers.load(Relaxed),
+        "room_reloads": stats.room_reloads.load(Relaxed),
+        "residence": histogram(&stats.residence),
+        "commit": histogram(&stats.commit),
+        "write_wait": histogram(&stats.write_wait),
     })
 }
 
@@ -684,12 +729,21 @@ async fn run_loadtest(
     let expected_deliveries: usize = expected;
     errors.sort();
     errors.dedup();
+    // How many deliveries took at most 5, 10, 20, 50, 100, 200 ms, and longer.
+    let edges = [5.0, 10.0, 20.0, 50.0, 100.0, 200.0];
+    let mut counts = [0usize; 7];
+    for v in &samples {
+        counts[edges.iter().position(|e| v <= e).unwrap_or(6)] += 1;
+    }
+    let histogram = json!({"le5": counts[0], "le10": counts[1], "le20": counts[2],
+        "le50": counts[3], "le100": counts[4], "le200": counts[5], "over200": counts[6]});
     Ok(json!({
         "sent": sent,
         "acked": acked_ops.len(),
         "p50_ms": percentile(&samples, 0.5),
         "p99_ms": percentile(&samples, 0.99),
         "max_ms": samples.last().copied().unwrap_or(0.0),
+        "latency_histogram_ms": histogram,
         "deliveries": samples.len(),
         "p99_ms_by_second": by_second,
         "max_hiccup_ms": hiccup_by_second.iter().copied().fold(0.0, f64::max),

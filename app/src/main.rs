@@ -11,6 +11,12 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     prepare_environment();
+    if std::env::args_os()
+        .nth(1)
+        .is_some_and(|a| a == "serve" || a == "client" || a == "loadtest")
+    {
+        without_huge_pages();
+    }
     match hairbrush_app::cli::run(std::env::args_os()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -55,5 +61,22 @@ fn prepare_environment() {
         unsafe {
             std::env::set_var(key, value);
         }
+    }
+}
+
+/// Turns transparent huge pages off for this process (Linux; elsewhere nothing), for the relay,
+/// its headless client and the load generator. They allocate and free at a high rate, and the
+/// allocator asks for huge pages: every first touch of a fresh 2 MiB region then made the kernel
+/// zero all of it, ~11 % of the load generator's CPU under the 50-session load test (`perf`:
+/// `clear_page_erms` under `do_huge_pmd_anonymous_page`). With 4 KiB pages, five interleaved
+/// pairs of 50-session runs gave a visible p99 of 27–80 ms against 66–127 ms, lower in each pair
+/// (`MIMALLOC_ALLOW_THP=0`, which does the same). Pages already faulted in stay as they are.
+fn without_huge_pages() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: prctl(PR_SET_THP_DISABLE) takes plain integers and changes only this process's
+        // memory policy; a failure (an old kernel) leaves it as it was.
+        #[allow(unsafe_code)]
+        let _ = unsafe { libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0) };
     }
 }

@@ -110,6 +110,81 @@ pub struct RelayStats {
     pub slow_peers: AtomicU64,
     /// Room reloads after a refused change touched the in-memory document.
     pub room_reloads: AtomicU64,
+    /// How long a `Changes` message stayed in the relay: from its frame's decoding until its
+    /// changes were durable and forwarded (or refused).
+    pub residence: Histogram,
+    /// How long each durable group commit took (the store's `append_batch`).
+    pub commit: Histogram,
+    /// How long a room waited for its write: queued behind other commits, then its own.
+    pub write_wait: Histogram,
+}
+
+/// Upper edges of [`Histogram`]'s buckets, in microseconds (the last bucket is open).
+pub const HISTOGRAM_EDGES_US: [u64; 11] = [
+    100, 200, 500, 1_000, 2_000, 5_000, 10_000, 20_000, 50_000, 100_000, 200_000,
+];
+
+/// A lock-free histogram of durations: counts per bucket of [`HISTOGRAM_EDGES_US`], the sum and
+/// the maximum. For operators (`hairbrush serve --stats-every`), and for finding where a latency
+/// tail comes from.
+#[derive(Debug, Default)]
+pub struct Histogram {
+    counts: [AtomicU64; HISTOGRAM_EDGES_US.len() + 1],
+    sum_us: AtomicU64,
+    max_us: AtomicU64,
+}
+
+impl Histogram {
+    /// Counts one duration.
+    pub fn record(&self, d: Duration) {
+        let us = u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
+        let k = HISTOGRAM_EDGES_US
+            .iter()
+            .position(|&e| us <= e)
+            .unwrap_or(HISTOGRAM_EDGES_US.len());
+        self.counts[k].fetch_add(1, Ordering::Relaxed);
+        self.sum_us.fetch_add(us, Ordering::Relaxed);
+        self.max_us.fetch_max(us, Ordering::Relaxed);
+    }
+
+    /// The counts per bucket (the last one: over the last edge).
+    pub fn counts(&self) -> [u64; HISTOGRAM_EDGES_US.len() + 1] {
+        std::array::from_fn(|k| self.counts[k].load(Ordering::Relaxed))
+    }
+
+    /// How many durations were counted.
+    pub fn n(&self) -> u64 {
+        self.counts().iter().sum()
+    }
+
+    /// Their sum, in microseconds.
+    pub fn sum_us(&self) -> u64 {
+        self.sum_us.load(Ordering::Relaxed)
+    }
+
+    /// The longest, in microseconds.
+    pub fn max_us(&self) -> u64 {
+        self.max_us.load(Ordering::Relaxed)
+    }
+
+    /// The smallest bucket edge (µs) that at least a fraction `q` of the durations do not exceed;
+    /// `None` when that is the open last bucket or nothing was counted.
+    pub fn quantile_edge_us(&self, q: f64) -> Option<u64> {
+        let counts = self.counts();
+        let n: u64 = counts.iter().sum();
+        if n == 0 {
+            return None;
+        }
+        let want = (q.clamp(0.0, 1.0) * n as f64).ceil() as u64;
+        let mut seen = 0;
+        for (k, c) in counts.iter().enumerate() {
+            seen += c;
+            if seen >= want {
+                return HISTOGRAM_EDGES_US.get(k).copied();
+            }
+        }
+        None
+    }
 }
 
 /// What the generic connection reads.
@@ -166,18 +241,19 @@ impl<S: LogStore> Relay<S> {
     pub fn new(store: S, cfg: RelayConfig, admission: Option<Admission>) -> Self {
         let (writer, rx) = mpsc::channel(4096);
         let store = Arc::new(store);
-        tokio::spawn(writer_task(store.clone(), rx));
-        Self {
-            inner: Arc::new(Inner {
-                store,
-                cfg,
-                admission,
-                rooms: Mutex::new(HashMap::new()),
-                writer,
-                next_peer: AtomicU64::new(1),
-                stats: RelayStats::default(),
-            }),
-        }
+        let inner = Arc::new(Inner {
+            store: store.clone(),
+            cfg,
+            admission,
+            rooms: Mutex::new(HashMap::new()),
+            writer,
+            next_peer: AtomicU64::new(1),
+            stats: RelayStats::default(),
+        });
+        // The writer holds the relay weakly (for its counters): it ends when the last room and
+        // connection let go of the relay and its channel closes.
+        tokio::spawn(writer_task(store, rx, Arc::downgrade(&inner)));
+        Self { inner }
     }
 
     /// The counters.
@@ -481,7 +557,11 @@ impl<S: LogStore> Relay<S> {
                         );
                         break;
                     }
-                    RoomCmd::Changes { peer, changes }
+                    RoomCmd::Changes {
+                        peer,
+                        changes,
+                        received: Instant::now(),
+                    }
                 }
                 Message::Presence(p) => {
                     if let Err(e) = p.validate() {
@@ -683,7 +763,11 @@ async fn refuse_http(mut stream: TcpStream, status: u16, why: &str, stats: &Rela
 }
 
 /// The group-commit writer: every request waiting when a transaction starts goes into it.
-async fn writer_task<S: LogStore>(store: Arc<S>, mut rx: mpsc::Receiver<WriteReq>) {
+async fn writer_task<S: LogStore>(
+    store: Arc<S>,
+    mut rx: mpsc::Receiver<WriteReq>,
+    inner: std::sync::Weak<Inner<S>>,
+) {
     while let Some(first) = rx.recv().await {
         let mut batch = vec![first];
         while batch.len() < 1024 {
@@ -701,7 +785,12 @@ async fn writer_task<S: LogStore>(store: Arc<S>, mut rx: mpsc::Receiver<WriteReq
             .zip(&refs)
             .map(|(r, c)| (r.session.as_str(), c.as_slice()))
             .collect();
-        match store.append_batch(&items).await {
+        let began = Instant::now();
+        let result = store.append_batch(&items).await;
+        if let Some(inner) = inner.upgrade() {
+            inner.stats.commit.record(began.elapsed());
+        }
+        match result {
             Ok(seqs) => {
                 drop(items);
                 drop(refs);
@@ -745,6 +834,8 @@ enum RoomCmd {
     Changes {
         peer: u64,
         changes: Vec<Vec<u8>>,
+        /// When its frame was decoded.
+        received: Instant,
     },
     Sync {
         peer: u64,
@@ -1035,6 +1126,7 @@ impl<S: LogStore> Room<S> {
         let mut syncs: Vec<(u64, Vec<u8>)> = Vec::new();
         let mut batch_hashes: HashSet<ChangeHash> = HashSet::new();
         let mut staged = Staged::default();
+        let mut arrivals = Vec::new();
         for cmd in batch {
             match cmd {
                 RoomCmd::Join {
@@ -1107,7 +1199,12 @@ impl<S: LogStore> Room<S> {
                     }
                 }
                 RoomCmd::Sync { peer, message } => syncs.push((peer, message)),
-                RoomCmd::Changes { peer, changes } => {
+                RoomCmd::Changes {
+                    peer,
+                    changes,
+                    received,
+                } => {
+                    arrivals.push(received);
                     let Some(slot) = self.peers.get(&peer) else {
                         continue;
                     };
@@ -1135,6 +1232,13 @@ impl<S: LogStore> Room<S> {
         self.settle(&mut staged, &mut admitted, &mut acks, &mut batch_hashes)
             .await;
         self.flush(admitted, &mut acks).await;
+        let now = Instant::now();
+        for t in arrivals {
+            self.inner
+                .stats
+                .residence
+                .record(now.saturating_duration_since(t));
+        }
         for (peer, hashes) in acks {
             if !hashes.is_empty() {
                 let frame =
@@ -1180,12 +1284,14 @@ impl<S: LogStore> Room<S> {
                 .collect(),
             reply,
         };
+        let asked = Instant::now();
         let stored = match self.inner.writer.send(req).await {
             Ok(()) => wait
                 .await
                 .unwrap_or_else(|_| Err("the writer stopped".into())),
             Err(_) => Err("the writer stopped".into()),
         };
+        self.inner.stats.write_wait.record(asked.elapsed());
         match stored {
             Ok(last_seq) => {
                 self.loaded.last_seq = last_seq;
@@ -1594,4 +1700,27 @@ fn check_positions(ops: &[Op], new_ops: &[Op]) -> Result<(), String> {
 
 fn short_hash(h: &ChangeHash) -> String {
     h.0[..4].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_counts_each_duration_in_its_bucket_and_reads_quantiles_off_the_edges() {
+        let h = Histogram::default();
+        assert_eq!(h.quantile_edge_us(0.5), None);
+        for us in [50, 100, 101, 4_000, 4_000, 1_000_000] {
+            h.record(Duration::from_micros(us));
+        }
+        let c = h.counts();
+        assert_eq!((c[0], c[1], c[5], c[11]), (2, 1, 2, 1));
+        assert_eq!(h.n(), 6);
+        assert_eq!(h.max_us(), 1_000_000);
+        assert_eq!(h.sum_us(), 50 + 100 + 101 + 8_000 + 1_000_000);
+        // Three of six within 200 µs (the second bucket's edge), five within 5 ms.
+        assert_eq!(h.quantile_edge_us(0.5), Some(200));
+        assert_eq!(h.quantile_edge_us(0.8), Some(5_000));
+        assert_eq!(h.quantile_edge_us(0.99), None);
+    }
 }
