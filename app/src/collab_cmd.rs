@@ -190,6 +190,15 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
             .build()
             .context("starting the async runtime")?,
     };
+    let stats_every = match args.stats_every {
+        0.0 => None,
+        s => Some(
+            Duration::try_from_secs_f64(s)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .with_context(|| format!("--stats-every {s}: give seconds above 0 (0: never)"))?,
+        ),
+    };
     rt.block_on(async {
         let store = Store::open(&args.db).await?;
         let listener = tokio::net::TcpListener::bind(&args.listen)
@@ -207,8 +216,8 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         println!("listening on ws://{addr}");
         use std::io::Write as _;
         let _ = std::io::stdout().flush();
-        if args.stats_every.is_finite() && args.stats_every > 0.0 {
-            let (relay, every) = (relay.clone(), Duration::from_secs_f64(args.stats_every));
+        if let Some(every) = stats_every {
+            let relay = relay.clone();
             tokio::spawn(async move {
                 let mut tick = tokio::time::interval(every);
                 tick.tick().await;
