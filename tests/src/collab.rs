@@ -10,6 +10,7 @@ use hairbrush_core::session::{ActorId, Folder, Op, OpBody, OpMaker, ReplayMode};
 use hairbrush_storage::{Role, Store};
 use hairbrush_sync::SessionDoc;
 use hairbrush_sync::client::{Client, ClientConfig};
+use hairbrush_sync::persist::LogStore;
 use hairbrush_sync::relay::{Relay, RelayConfig};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -164,6 +165,16 @@ impl Room {
     pub fn url(&self) -> String {
         self.server.url(&self.session)
     }
+}
+
+/// Serves `relay` on a free port of 127.0.0.1 on the current runtime (for a relay over a store of
+/// the test's own); returns the session's URL.
+pub async fn serve_on_loopback<S: LogStore>(relay: &Relay<S>, session: &str) -> Result<String> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let url = format!("ws://{}/{session}", listener.local_addr()?);
+    let server = relay.clone();
+    tokio::spawn(async move { server.serve(listener).await });
+    Ok(url)
 }
 
 /// A short free guide stroke over the crown, `x` along +x (tests tell strokes apart by it).

@@ -14,7 +14,9 @@ use hairbrush_sync::client::Client;
 use hairbrush_sync::persist::{Grant, Role as GrantRole};
 use hairbrush_sync::protocol::{Message, close};
 use hairbrush_sync::relay::{Relay, RelayConfig, WireOut};
-use hairbrush_tests::collab::{Server, client, create_session, stored_ops, temp_dir};
+use hairbrush_tests::collab::{
+    Server, client, create_session, serve_on_loopback, stored_ops, temp_dir,
+};
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message as Ws;
@@ -616,12 +618,7 @@ async fn a_peer_that_stops_draining_is_dropped_without_holding_up_the_room() {
         ..RelayConfig::default()
     };
     let relay = Relay::new(SqliteLog(store), cfg, None);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .expect("bind");
-    let url = format!("ws://{}/{session}", listener.local_addr().expect("addr"));
-    let server = relay.clone();
-    tokio::spawn(async move { server.serve(listener).await });
+    let url = serve_on_loopback(&relay, &session).await.expect("serve");
     let grant = Grant {
         session: session.clone(),
         user: "ana".into(),

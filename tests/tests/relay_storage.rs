@@ -13,7 +13,7 @@ use hairbrush_sync::persist::{
 };
 use hairbrush_sync::relay::{Relay, RelayConfig};
 use hairbrush_tests::collab::{
-    check_converged, client, create_session, guide_at, stored_ops, temp_dir,
+    check_converged, client, create_session, guide_at, serve_on_loopback, stored_ops, temp_dir,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -95,6 +95,20 @@ fn submit_guide(c: &Client, actor: ActorId, user: &str, x: f32) {
     c.submit(&[op]).expect("submit");
 }
 
+/// Shuts the gate, sends a guide, waits until its write reaches the store (and waits there), sends
+/// a second guide behind it and gives the relay time to handle it. The gate stays shut.
+async fn two_behind_the_gate(store: &Gate, c: &Client, actor: ActorId, xs: [f32; 2]) {
+    store.open.send_replace(false);
+    let entered = store.entered.load(Ordering::SeqCst);
+    submit_guide(c, actor, "ana", xs[0]);
+    until("the first write reaches the store", || {
+        store.entered.load(Ordering::SeqCst) > entered
+    })
+    .await;
+    submit_guide(c, actor, "ana", xs[1]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nothing_leaves_before_it_is_durable_and_a_failed_write_stores_nothing_that_depends_on_it()
 {
@@ -112,12 +126,7 @@ async fn nothing_leaves_before_it_is_durable_and_a_failed_write_stores_nothing_t
         entered: AtomicUsize::new(0),
     }));
     let relay = Relay::new(store.clone(), RelayConfig::default(), None);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .expect("bind");
-    let url = format!("ws://{}/{session}", listener.local_addr().expect("addr"));
-    let server = relay.clone();
-    tokio::spawn(async move { server.serve(listener).await });
+    let url = serve_on_loopback(&relay, &session).await.expect("serve");
     let (ana_actor, bo_actor) = (ActorId::for_name("ana-1"), ActorId::for_name("bo-1"));
     let ana = client(&url, &tokens[0], ana_actor).expect("ana");
     let bo = client(&url, &tokens[1], bo_actor).expect("bo");
@@ -129,15 +138,7 @@ async fn nothing_leaves_before_it_is_durable_and_a_failed_write_stores_nothing_t
 
     // 1. Two changes, the second sent while the first waits at the gate: neither reaches the
     //    other client or is acknowledged until the store lets them through, then both in order.
-    store.open.send_replace(false);
-    let entered = store.entered.load(Ordering::SeqCst);
-    submit_guide(&ana, ana_actor, "ana", 0.1);
-    until("the first write reaches the store", || {
-        store.entered.load(Ordering::SeqCst) > entered
-    })
-    .await;
-    submit_guide(&ana, ana_actor, "ana", 0.2);
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    two_behind_the_gate(&store, &ana, ana_actor, [0.1, 0.2]).await;
     assert_eq!(bo.state().doc.ops().len(), genesis, "nothing forwarded");
     assert_eq!(ana.state().pending.len(), 2, "nothing acknowledged");
     store.open.send_replace(true);
@@ -159,17 +160,9 @@ async fn nothing_leaves_before_it_is_durable_and_a_failed_write_stores_nothing_t
     let changes_before = stored_changes(&db, &session).await;
     // 2. The held write fails: the change sent behind it (which depends on it) is not stored
     //    either, nothing of either is forwarded, and the sender is told.
-    store.open.send_replace(false);
     // The group commit fails, then the same request alone.
     store.fail.store(2, Ordering::SeqCst);
-    let entered = store.entered.load(Ordering::SeqCst);
-    submit_guide(&ana, ana_actor, "ana", 0.3);
-    until("the failing write reaches the store", || {
-        store.entered.load(Ordering::SeqCst) > entered
-    })
-    .await;
-    submit_guide(&ana, ana_actor, "ana", 0.4);
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    two_behind_the_gate(&store, &ana, ana_actor, [0.3, 0.4]).await;
     store.open.send_replace(true);
     let refused = ana.wait_caught_up(Duration::from_secs(10)).await;
     assert!(
