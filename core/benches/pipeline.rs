@@ -138,13 +138,15 @@ fn benches(c: &mut Criterion) {
         let db_n = with_sized_style(&head, &db, &spec, style_index, n);
         let engine = Engine::new(&head, &db_n, SuggestConfig::default());
         let guides = guides_of(&db_n.styles[style_index], 6);
+        // The accepted hair's grid is built when that hair changes, not at each stroke.
+        let accepted_hair = engine.accepted_hair(&accepted);
         group.throughput(Throughput::Elements(n as u64));
         group.bench_with_input(BenchmarkId::new("whole", n), &n, |b, _| {
             b.iter(|| {
                 let s = engine
-                    .suggest(
+                    .suggest_over(
                         &guides,
-                        &accepted,
+                        &accepted_hair,
                         &NearestStripBaseline,
                         Some("scalp-medium-left"),
                     )
@@ -156,12 +158,16 @@ fn benches(c: &mut Criterion) {
             b.iter(|| {
                 black_box(
                     engine
-                        .fit_style(style_index, &guides, &accepted)
+                        .fit_style_over(style_index, &guides, &accepted_hair)
                         .expect("fits"),
                 )
             })
         });
     }
+    group.bench_function("accepted_hair", |b| {
+        let engine = Engine::new(&head, &db, SuggestConfig::default());
+        b.iter(|| black_box(engine.accepted_hair(&accepted)))
+    });
     group.finish();
 
     // The per-strip stages on their own, at 2,000 strips: collision of unresolved axes (a

@@ -1,7 +1,8 @@
 //! A fixed suggestion workload for instruction-count profiling (`valgrind --tool=callgrind`), which
 //! repeats on any host where wall-clock timings do not: the fitting of one 2,000-strip style (the
 //! `bench suggest` style) to 6 guides, then its meshes, `RUNS` times (default 5), with or without
-//! accepted hair. Prints the mesh digest so that a change can be checked to keep the output, and
+//! accepted hair (its occupancy grid built once, before the runs, as an editor builds it when that
+//! hair changes). Prints the mesh digest so that a change can be checked to keep the output, and
 //! with `PROFILE_SUGGEST_TIMES=1` the runs' wall-clock p50 / p99 on stderr.
 //!
 //! `cargo run --release -p hairbrush-core --example profile_suggest -- [RUNS] [none|half] [STRIPS]`
@@ -60,11 +61,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect();
     let engine = Engine::new(&head, &db, SuggestConfig::default());
+    // Built when the accepted hair changes, not at each suggestion.
+    let accepted = engine.accepted_hair(&accepted);
     let mut last = None;
     let mut times = Vec::with_capacity(runs);
     for _ in 0..runs {
         let t0 = std::time::Instant::now();
-        let s = engine.fit_style(0, &guides, &accepted)?;
+        let s = engine.fit_style_over(0, &guides, &accepted)?;
         let mesh = s.mesh(engine.config.n_cross)?;
         times.push(t0.elapsed().as_secs_f64() * 1e6);
         last = Some(mesh);

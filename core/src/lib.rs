@@ -22,9 +22,11 @@
 //! assert_eq!(mesh.positions.len(), 30 * 5);
 //! ```
 
-#![forbid(unsafe_code)]
+// `unsafe` only in `cpu` (calling the copies of loops compiled for AVX2 once it is detected).
+#![deny(unsafe_code)]
 
 pub mod brush;
+pub mod cpu;
 pub mod db;
 pub mod distance;
 pub mod error;

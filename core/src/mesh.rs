@@ -119,7 +119,7 @@ pub fn mesh_strip_into(strip: &Strip, n_cross: usize, mesh: &mut Mesh) -> Result
 
 /// The triangle indices of one strip of `n_cross` vertices across, relative to its first vertex:
 /// the same for every strip, so many strips are indexed by adding their base to it.
-fn index_template(n_cross: usize) -> Result<IndexTemplate> {
+pub(crate) fn index_template(n_cross: usize) -> Result<IndexTemplate> {
     if !(2..=64).contains(&n_cross) {
         return Err(CoreError::InvalidParameter {
             name: "n_cross",
@@ -143,12 +143,13 @@ fn index_template(n_cross: usize) -> Result<IndexTemplate> {
 }
 
 /// See [`index_template`].
-struct IndexTemplate {
+pub(crate) struct IndexTemplate {
     n_cross: usize,
     indices: Vec<u32>,
 }
 
 /// [`mesh_strip_into`] with the index template made.
+#[inline(always)]
 fn mesh_strip_with(strip: &Strip, template: &IndexTemplate, mesh: &mut Mesh) {
     let n_cross = template.n_cross;
     let base = mesh.positions.len() as u32;
@@ -251,10 +252,22 @@ pub fn mesh_strips<'a>(
         uvs: Vec::with_capacity(n_vertices),
         indices: Vec::with_capacity(strips.len() * template.indices.len()),
     };
-    for strip in strips {
-        mesh_strip_with(strip, &template, &mut mesh);
-    }
+    mesh_strips_dispatch(&strips, &template, &mut mesh);
     Ok(mesh)
+}
+
+/// The meshes of `strips` appended to `mesh`.
+#[inline(always)]
+pub(crate) fn mesh_strips_body(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) {
+    for strip in strips {
+        mesh_strip_with(strip, template, mesh);
+    }
+}
+
+crate::cpu::avx2_copy! {
+    /// [`mesh_strips_body`], compiled for AVX2 where the CPU has it (the same bits: see
+    /// [`crate::cpu`]).
+    pub(crate) fn mesh_strips_dispatch(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) -> () = mesh_strips_body;
 }
 
 #[cfg(test)]

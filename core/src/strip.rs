@@ -358,6 +358,16 @@ pub fn bishop_frames_x4(axes: [&Axis; 4], normal_hints: [Vec3; 4]) -> [[Frame; N
 pub fn bishop_frames_x4_into(
     axes: [&Axis; 4],
     normal_hints: [Vec3; 4],
+    out: [&mut [Frame; N_SAMPLES]; 4],
+) {
+    bishop_frames_x4_dispatch(axes, normal_hints, out);
+}
+
+/// [`bishop_frames_x4_into`]'s work.
+#[inline(always)]
+pub(crate) fn bishop_frames_x4_body(
+    axes: [&Axis; 4],
+    normal_hints: [Vec3; 4],
     mut out: [&mut [Frame; N_SAMPLES]; 4],
 ) {
     for ((frames, axis), hint) in out.iter_mut().zip(axes).zip(normal_hints) {
@@ -366,7 +376,18 @@ pub fn bishop_frames_x4_into(
     transport_x4(axes, &mut out);
 }
 
+crate::cpu::avx2_copy! {
+    /// [`bishop_frames_x4_body`], compiled for AVX2 where the CPU has it (the same bits: see
+    /// [`crate::cpu`]).
+    pub(crate) fn bishop_frames_x4_dispatch(
+        axes: [&Axis; 4],
+        normal_hints: [Vec3; 4],
+        out: [&mut [Frame; N_SAMPLES]; 4],
+    ) -> () = bishop_frames_x4_body;
+}
+
 /// The transport of [`bishop_frames_x4`] from the root frames already in `out`.
+#[inline(always)]
 fn transport_x4(axes: [&Axis; 4], out: &mut [&mut [Frame; N_SAMPLES]; 4]) {
     let points: [Lanes3; N_SAMPLES] =
         std::array::from_fn(|i| Lanes3::gather(axes.map(|axis| axis[i])));

@@ -52,7 +52,11 @@ impl Coefficients {
 /// Solver settings; fixed so that results are reproducible.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitConfig {
-    /// L-BFGS iterations (a hard cap; the solver may stop earlier on the tolerances).
+    /// L-BFGS iterations (a hard cap; the solver may stop earlier on the tolerances). 20: the
+    /// guide's fit has converged by then (its mean distance after blending and deformation within
+    /// 0.0001 radii of 40, 80 or 200 iterations on the bench's guides), and what more iterations move
+    /// is the blend weights along the objective's flat valley — the strips propagated from them
+    /// differ between 40 and 80 iterations as much as between 20 and 40.
     pub max_iters: u64,
     /// L-BFGS history length.
     pub memory: usize,
@@ -69,7 +73,7 @@ pub struct FitConfig {
 impl Default for FitConfig {
     fn default() -> Self {
         Self {
-            max_iters: 40,
+            max_iters: 20,
             memory: 7,
             tol_grad: 1e-7,
             tol_cost: 1e-10,
@@ -103,6 +107,7 @@ pub fn blend(models: &[&Axis], mean: &Axis, root: Vec3, c: &Coefficients) -> Axi
 /// deviation `Σ α_k c_k − B` of the blended models from the mean shape given flat. On flat views
 /// (`out` starts as the root repeated); the root sample is computed with the others (one loop over
 /// the whole array vectorises) and then set back to the root, its value by construction.
+#[inline(always)]
 pub(crate) fn place(
     root: Vec3,
     mean: &Axis,

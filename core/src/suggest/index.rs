@@ -323,6 +323,18 @@ impl PreparedStyle {
         root: Vec3,
         c: &super::fit::Coefficients,
     ) -> Axis {
+        blend_strip_dispatch(self, style, j, root, c)
+    }
+
+    /// [`PreparedStyle::blend_strip`] inlined where it is called: baseline code (see [`crate::cpu`]).
+    #[inline(always)]
+    pub(crate) fn blend_strip_body(
+        &self,
+        style: &Style,
+        j: usize,
+        root: Vec3,
+        c: &super::fit::Coefficients,
+    ) -> Axis {
         const WIDTH: usize = 3 * N_SAMPLES;
         let table = self
             .blend_table
@@ -562,6 +574,17 @@ impl<'a> DbIndex<'a> {
                 .collect(),
         }
     }
+}
+
+crate::cpu::avx2_copy! {
+    /// [`PreparedStyle::blend_strip_body`], compiled for AVX2 where the CPU has it.
+    pub(crate) fn blend_strip_dispatch(
+        prepared: &PreparedStyle,
+        style: &Style,
+        j: usize,
+        root: Vec3,
+        c: &super::fit::Coefficients,
+    ) -> Axis = PreparedStyle::blend_strip_body;
 }
 
 #[cfg(test)]

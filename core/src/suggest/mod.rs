@@ -53,6 +53,16 @@ fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], st
     }
 }
 
+crate::cpu::avx2_copy! {
+    /// [`Engine::fit_style_body`], compiled for AVX2 where the CPU has it.
+    pub(crate) fn fit_style_dispatch(
+        engine: &Engine<'_>,
+        style_index: usize,
+        guides: &[Strip],
+        accepted: &AcceptedHair,
+    ) -> Result<Suggestion> = Engine::fit_style_body;
+}
+
 /// Settings of the pipeline. All fixed numbers, so results are reproducible.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SuggestConfig {
@@ -142,6 +152,27 @@ impl Suggestion {
     }
 }
 
+/// Hair already accepted, as merging sees it: the occupancy grid of its strips
+/// ([`merge::Occupancy`]). It depends only on the accepted strips, so it is built once when they
+/// change ([`Engine::accepted_hair`]) and reused by every suggestion until then; it belongs to the
+/// engine (head and settings) that built it.
+#[derive(Debug, Clone, Default)]
+pub struct AcceptedHair {
+    occupancy: Option<merge::Occupancy>,
+}
+
+impl AcceptedHair {
+    /// No accepted hair: nothing is merged away.
+    pub fn none() -> Self {
+        Self::default()
+    }
+
+    /// Whether there is no accepted hair.
+    pub fn is_empty(&self) -> bool {
+        self.occupancy.is_none()
+    }
+}
+
 /// The engine over one head and database.
 #[derive(Debug)]
 pub struct Engine<'a> {
@@ -199,12 +230,44 @@ impl<'a> Engine<'a> {
         Ok(&guides[guides.len().saturating_sub(self.config.max_guides.max(1))..])
     }
 
+    /// Hair already accepted as merging sees it (see [`AcceptedHair`]).
+    pub fn accepted_hair(&self, accepted: &[Strip]) -> AcceptedHair {
+        let frame = self.head.frame();
+        AcceptedHair {
+            occupancy: (!accepted.is_empty()).then(|| {
+                merge::Occupancy::of_axes(
+                    &frame,
+                    self.config.merge_cell_relative * frame.radius,
+                    accepted.iter().map(|s| &s.points),
+                )
+            }),
+        }
+    }
+
     /// Suggests a hairstyle for `guides` around the `accepted` strips. With `forced_style` the
-    /// classifier still ranks, but the named style is used.
+    /// classifier still ranks, but the named style is used. The same as [`Engine::suggest_over`]
+    /// with [`Engine::accepted_hair`] of `accepted`.
     pub fn suggest(
         &self,
         guides: &[Strip],
         accepted: &[Strip],
+        classifier: &dyn StyleClassifier,
+        forced_style: Option<&str>,
+    ) -> Result<Suggestion> {
+        self.suggest_over(
+            guides,
+            &self.accepted_hair(accepted),
+            classifier,
+            forced_style,
+        )
+    }
+
+    /// [`Engine::suggest`] around accepted hair prepared once (what an editor does: the accepted
+    /// hair changes on an accept, a delete or a deformation, a suggestion follows every stroke).
+    pub fn suggest_over(
+        &self,
+        guides: &[Strip],
+        accepted: &AcceptedHair,
         classifier: &dyn StyleClassifier,
         forced_style: Option<&str>,
     ) -> Result<Suggestion> {
@@ -229,7 +292,7 @@ impl<'a> Engine<'a> {
                     value: "the classifier ranked no style".into(),
                 })?,
         };
-        let mut suggestion = self.fit_style(style_index, used, accepted)?;
+        let mut suggestion = self.fit_style_over(style_index, used, accepted)?;
         suggestion.ranking = ranking;
         suggestion.classifier = classifier.name();
         Ok(suggestion)
@@ -241,6 +304,29 @@ impl<'a> Engine<'a> {
         style_index: usize,
         guides: &[Strip],
         accepted: &[Strip],
+    ) -> Result<Suggestion> {
+        self.fit_style_over(style_index, guides, &self.accepted_hair(accepted))
+    }
+
+    /// [`Engine::fit_style`] around accepted hair prepared once.
+    pub fn fit_style_over(
+        &self,
+        style_index: usize,
+        guides: &[Strip],
+        accepted: &AcceptedHair,
+    ) -> Result<Suggestion> {
+        // The per-strip loops compiled for AVX2 where the CPU has it (the same bits: see
+        // `crate::cpu`).
+        fit_style_dispatch(self, style_index, guides, accepted)
+    }
+
+    /// [`Engine::fit_style_over`]'s work, baseline code where it is called directly.
+    #[inline(always)]
+    pub(crate) fn fit_style_body(
+        &self,
+        style_index: usize,
+        guides: &[Strip],
+        accepted: &AcceptedHair,
     ) -> Result<Suggestion> {
         let style: &Style =
             self.index
@@ -402,14 +488,7 @@ impl<'a> Engine<'a> {
                 axis
             }
         };
-        // Merging with accepted hair: the occupancy grid depends only on the accepted strips.
-        let occupancy = (!accepted.is_empty()).then(|| {
-            merge::Occupancy::of_axes(
-                &self.head.frame(),
-                self.config.merge_cell_relative * self.head.frame().radius,
-                accepted.iter().map(|s| &s.points),
-            )
-        });
+        let occupancy = accepted.occupancy.as_ref();
         // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
         // accepted hair, push it out of the head and frame it.
         let mut strips = Vec::with_capacity(n);
@@ -421,9 +500,7 @@ impl<'a> Engine<'a> {
         let mut pending: Vec<(Axis, usize)> = Vec::with_capacity(FRAME_LANES);
         for (j, key) in key_of.iter().enumerate() {
             let mut axis = deform_strip(j);
-            let keep = occupancy
-                .as_ref()
-                .is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
+            let keep = occupancy.is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
             removed_by_merge += usize::from(!keep);
             if !keep && key.is_none() {
                 continue;

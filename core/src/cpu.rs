@@ -1,0 +1,173 @@
+//! The per-strip loops of a suggestion compiled a second time for AVX2, picked at run time.
+//!
+//! The binary is built for baseline x86-64 (SSE2), so that it starts on any x86-64 CPU. A loop run
+//! defined with [`avx2_copy`] is also compiled with AVX2 enabled (wider vectors, SSE4.1's conversions and
+//! roundings) and that copy runs where the CPU has it. The arithmetic is the same either way — Rust
+//! fuses no multiply and add on its own and reorders no floating-point operation, and FMA is not
+//! enabled — so both copies give the same bits (the tests compare them), and a suggestion still
+//! does not depend on the machine. What a copy gains is instructions: the 2,000-strip suggestion
+//! of `examples/profile_suggest.rs` takes ~20 % fewer when the whole crate is built for
+//! x86-64-v3.
+//!
+//! The only `unsafe` of the crate (in [`avx2_copy`]'s expansion): calling a function compiled for a
+//! feature is sound once the feature has been detected.
+
+/// Whether [`avx2_copy`]'s functions run the AVX2 copy on this CPU.
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `fn $name(args) -> R` that calls `$body(args)` (an `#[inline(always)]` function: it is
+/// inlined, so compiled with the feature, in the AVX2 copy) through a copy compiled for AVX2
+/// where the CPU has it. Calling `$body` directly runs the baseline code (the tests compare them).
+macro_rules! avx2_copy {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty = $body:path;) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if $crate::cpu::has_avx2() {
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) -> $ret {
+                    $body($($arg),*)
+                }
+                // SAFETY: `avx2` only needs the CPU to support AVX2, detected just above.
+                #[allow(unsafe_code)]
+                return unsafe { avx2($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use avx2_copy;
+
+/// The copies compiled for AVX2 against the baseline code (the `_body` functions called directly),
+/// on a 600-strip style: the same bits (compared through `Debug`, which prints every float so that
+/// it reads back exactly, and the meshes' digests). On a CPU without AVX2 both sides are the
+/// baseline code and the test says so.
+#[cfg(test)]
+mod tests {
+    use super::has_avx2;
+    use crate::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+    use crate::head::Head;
+    use crate::mesh::{Mesh, index_template, mesh_strips_body, mesh_strips_dispatch};
+    use crate::rng::SplitMix64;
+    use crate::strip::{Frame, N_SAMPLES, Strip, bishop_frames_x4_body, bishop_frames_x4_dispatch};
+    use crate::suggest::fit::Coefficients;
+    use crate::suggest::index::blend_strip_dispatch;
+    use crate::suggest::{Engine, SuggestConfig, fit_style_dispatch};
+
+    #[test]
+    fn the_avx2_copies_give_the_baseline_bits() {
+        if !has_avx2() {
+            eprintln!("this CPU has no AVX2: both sides run the baseline code");
+        }
+        let head = Head::hm08().expect("head");
+        let find = |id: &str| {
+            scalp::specs()
+                .into_iter()
+                .find(|s| s.id == id)
+                .expect("spec")
+        };
+        let mut style =
+            scalp::generate_sized(&head, &find("medium-left"), 77, Some(600)).expect("style");
+        style.clusters = cluster::representative_clusters(&style);
+        let other = scalp::generate(&head, &find("short-right"), DEFAULT_SEED).expect("style");
+        let db = Database {
+            seed: DEFAULT_SEED,
+            generator_version: 0,
+            styles: vec![style, other],
+        };
+        let engine = Engine::new(&head, &db, SuggestConfig::default());
+        let style = &db.styles[0];
+        let mut rng = SplitMix64::new(11);
+        let outer: Vec<usize> = (0..style.n_strips())
+            .filter(|&i| style.strips[i].layer == Layer::Outer)
+            .collect();
+        let guides: Vec<Strip> = (0..6)
+            .map(|g| {
+                let i = outer[g * outer.len() / 6];
+                let mut axis = style.models[3][i];
+                for p in axis.iter_mut().skip(1) {
+                    *p += glam::Vec3::new(
+                        rng.range(-0.02, 0.02),
+                        rng.range(-0.02, 0.02),
+                        rng.range(-0.02, 0.02),
+                    );
+                }
+                Strip::from_axis(axis, style.strips[i].style, style.strips[i].root_normal)
+            })
+            .collect();
+        let accepted: Vec<Strip> = db.styles[1]
+            .strips(&head, 0, Curl::Straight)
+            .expect("strips")
+            .into_iter()
+            .step_by(2)
+            .collect();
+
+        // The whole fit (its own loops: propagation, deformation, merging, collision, framing).
+        let mut kept = Vec::new();
+        for hair in [engine.accepted_hair(&[]), engine.accepted_hair(&accepted)] {
+            let baseline = engine.fit_style_body(0, &guides, &hair).expect("fits");
+            let copy = fit_style_dispatch(&engine, 0, &guides, &hair).expect("fits");
+            assert!(!baseline.strips.is_empty());
+            assert_eq!(format!("{baseline:?}"), format!("{copy:?}"));
+            kept = baseline.strips;
+        }
+
+        // Blending with random coefficients, sparse and dense.
+        let prepared = &engine.index.styles[0];
+        let n_models = style.models.len();
+        for j in (0..style.n_strips()).step_by(7) {
+            let mut alpha: Vec<f32> = (0..n_models).map(|_| rng.range(0.0, 1.0)).collect();
+            if j % 2 == 0 {
+                alpha.iter_mut().step_by(3).for_each(|a| *a = 0.0);
+            }
+            let sum: f32 = alpha.iter().sum();
+            alpha.iter_mut().for_each(|a| *a /= sum);
+            let c = Coefficients {
+                t: rng.range(0.0, 2.0),
+                alpha,
+                s: rng.range(0.6, 1.5),
+            };
+            let root = style.strips[j].root;
+            let baseline = prepared.blend_strip_body(style, j, root, &c);
+            let copy = blend_strip_dispatch(prepared, style, j, root, &c);
+            assert_eq!(format!("{baseline:?}"), format!("{copy:?}"), "strip {j}");
+        }
+
+        // Frames four strips at a time, and meshes.
+        for four in kept.chunks_exact(4).take(40) {
+            let axes = [
+                &four[0].points,
+                &four[1].points,
+                &four[2].points,
+                &four[3].points,
+            ];
+            let hints = std::array::from_fn(|k| four[k].frames[0].n);
+            let mut a = [[Frame::UNIT; N_SAMPLES]; 4];
+            let mut b = [[Frame::UNIT; N_SAMPLES]; 4];
+            let [a0, a1, a2, a3] = &mut a;
+            bishop_frames_x4_body(axes, hints, [a0, a1, a2, a3]);
+            let [b0, b1, b2, b3] = &mut b;
+            bishop_frames_x4_dispatch(axes, hints, [b0, b1, b2, b3]);
+            assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        }
+        let refs: Vec<&Strip> = kept.iter().collect();
+        for n_cross in [2, 3, 5] {
+            let template = index_template(n_cross).expect("template");
+            let mut baseline = Mesh::default();
+            mesh_strips_body(&refs, &template, &mut baseline);
+            let mut copy = Mesh::default();
+            mesh_strips_dispatch(&refs, &template, &mut copy);
+            assert!(!baseline.positions.is_empty());
+            assert_eq!(baseline.digest_hex(), copy.digest_hex(), "{n_cross} across");
+        }
+    }
+}
