@@ -55,7 +55,7 @@ pub(crate) use avx2_copy;
 mod tests {
     use super::has_avx2;
     use crate::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
-    use crate::head::Head;
+    use crate::head::{Head, resolve_axis_collision_dispatch};
     use crate::mesh::{Mesh, index_template, mesh_strips_body, mesh_strips_dispatch};
     use crate::rng::SplitMix64;
     use crate::strip::{Frame, N_SAMPLES, Strip, bishop_frames_x4_body, bishop_frames_x4_dispatch};
@@ -141,6 +141,23 @@ mod tests {
             let copy = blend_strip_dispatch(prepared, style, j, root, &c);
             assert_eq!(format!("{baseline:?}"), format!("{copy:?}"), "strip {j}");
         }
+
+        // Collision: the model's strips pulled toward the head's centre by 0–30 % (so that many
+        // samples lie inside and take the exact path), then pushed out.
+        let centre = head.frame().center;
+        let mut moved = 0;
+        for (j, info) in style.strips.iter().enumerate().step_by(5) {
+            let pull = 0.3 * (j % 7) as f32 / 6.0;
+            let axis: crate::strip::Axis =
+                std::array::from_fn(|k| style.models[1][j][k].lerp(centre, pull));
+            let (mut a, mut b) = (axis, axis);
+            let inside_a = head.resolve_axis_collision_body(&mut a, info.clearance);
+            let inside_b = resolve_axis_collision_dispatch(&head, &mut b, info.clearance);
+            assert_eq!(inside_a, inside_b, "strip {j}");
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "strip {j}");
+            moved += usize::from(a != axis);
+        }
+        assert!(moved > 20, "only {moved} strips needed pushing out");
 
         // Frames four strips at a time, and meshes.
         for four in kept.chunks_exact(4).take(40) {

@@ -602,6 +602,7 @@ impl Head {
     }
 
     /// [`Head::resolve_collision`] of a sample whose level-set lower bound is under `clearance`.
+    #[inline]
     fn resolve_collision_near(&self, p: Vec3, clearance: f32) -> (Vec3, bool) {
         // Away from thin parts the trilinear field is accurate to a small fraction of the clearance:
         // the level set alone resolves the sample.
@@ -638,6 +639,12 @@ impl Head {
     /// bound says: along a strip that leaves the head most samples are cleared by a squared-distance
     /// test, without the exact path.
     pub fn resolve_axis_collision(&self, axis: &mut [Vec3], clearance: f32) -> usize {
+        resolve_axis_collision_dispatch(self, axis, clearance)
+    }
+
+    /// [`Head::resolve_axis_collision`]'s work, baseline code where it is called directly.
+    #[inline(always)]
+    pub(crate) fn resolve_axis_collision_body(&self, axis: &mut [Vec3], clearance: f32) -> usize {
         // The lower bounds of a block of samples are read first, all at once: the reads are then
         // independent and overlap (the field is larger than the processor's cache, and the walk
         // below depends on each answer). Moving one sample out of the head changes no other
@@ -752,6 +759,16 @@ impl Head {
             seed,
         )
     }
+}
+
+crate::cpu::avx2_copy! {
+    /// [`Head::resolve_axis_collision_body`], compiled for AVX2 where the CPU has it (the same
+    /// bits: see [`crate::cpu`]).
+    pub(crate) fn resolve_axis_collision_dispatch(
+        head: &Head,
+        axis: &mut [Vec3],
+        clearance: f32,
+    ) -> usize = Head::resolve_axis_collision_body;
 }
 
 /// A uniform hash grid of points for minimum-distance checks (a sorted map: deterministic, no hashing).

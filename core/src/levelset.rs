@@ -591,6 +591,7 @@ impl LevelSet {
     /// length and the bound round as the scalar ones do; the node index, an integer under 2²⁴, is
     /// exact in f32). Grids of 2²⁴ nodes or more, and the last points of a short tail, go one by
     /// one.
+    #[inline(always)]
     pub fn lower_bounds(&self, points: &[Vec3], bounds: &mut [f32]) {
         let n = points.len().min(bounds.len());
         let (points, bounds) = (&points[..n], &mut bounds[..n]);
@@ -641,6 +642,7 @@ impl LevelSet {
     }
 
     /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
+    #[inline]
     pub fn is_thin(&self, p: Vec3) -> bool {
         let local = (p - self.origin) * self.inv_cell;
         if !local.is_finite() || local.x < 0.0 || local.z < 0.0 {
@@ -658,6 +660,7 @@ impl LevelSet {
     }
 
     /// Signed distance at `p` (trilinear), negative inside.
+    #[inline]
     pub fn signed_distance(&self, p: Vec3) -> f32 {
         self.sample_with::<false>(p).0
     }

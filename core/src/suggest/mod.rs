@@ -32,6 +32,7 @@ const FRAME_LANES: usize = 4;
 
 /// Frames a batch of axes of `style` together and appends their strips: the same strips as
 /// [`Strip::from_axis`] of each, in order.
+#[inline(always)]
 fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], style: &Style) {
     let infos = batch.map(|(_, j)| &style.strips[j]);
     let start = strips.len();
@@ -427,67 +428,6 @@ impl<'a> Engine<'a> {
             alpha: vec![0.0; n_models],
             s: 0.0,
         };
-        // One strip's final axis before merging and collision: a key strip's own blend plus its
-        // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend, and
-        // propagated displacements (eq. 8).
-        let mut deform_strip = |j: usize| -> Axis {
-            if let Some(k) = key_of[j] {
-                let mut axis = blend_strip(j, &key_fits[k].coefficients);
-                for (p, d) in axis.iter_mut().zip(&displacements[k]) {
-                    *p += *d;
-                }
-                axis
-            } else {
-                let mut total = default_weight;
-                coefficients.t = default_weight * base.t;
-                coefficients.s = default_weight * base.s;
-                for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
-                    *a = default_weight * b;
-                }
-                for (key, kernel) in key_fits.iter().zip(&kernels) {
-                    let w = kernel[j];
-                    total += w;
-                    coefficients.t += w * key.coefficients.t;
-                    coefficients.s += w * key.coefficients.s;
-                    for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
-                        *a += w * b;
-                    }
-                }
-                coefficients.t /= total;
-                coefficients.s /= total;
-                // Drop blend weights under 1 % and renormalise: the blend then touches only the
-                // few models that matter.
-                let mut kept = 0.0;
-                for a in &mut coefficients.alpha {
-                    *a /= total;
-                    if *a < 0.01 {
-                        *a = 0.0;
-                    }
-                    kept += *a;
-                }
-                if kept > 0.0 {
-                    for a in &mut coefficients.alpha {
-                        *a /= kept;
-                    }
-                }
-                let mut axis = blend_strip(j, &coefficients);
-                let deform_total = total - default_weight + deform_default_weight;
-                // On flat f32 views the weighted sums vectorise (the same operations, in the same
-                // order, as on the Vec3s).
-                let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
-                for (kern, disp) in kernels.iter().zip(&displacements) {
-                    let w = kern[j] / deform_total;
-                    if w < 1e-6 {
-                        continue;
-                    }
-                    let disp: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(disp);
-                    for (p, d) in flat.iter_mut().zip(disp) {
-                        *p += *d * w;
-                    }
-                }
-                axis
-            }
-        };
         let occupancy = accepted.occupancy.as_ref();
         // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
         // accepted hair, push it out of the head and frame it.
@@ -499,7 +439,68 @@ impl<'a> Engine<'a> {
         let mut resolved_keys = vec![None; key_fits.len()];
         let mut pending: Vec<(Axis, usize)> = Vec::with_capacity(FRAME_LANES);
         for (j, key) in key_of.iter().enumerate() {
-            let mut axis = deform_strip(j);
+            // The strip's final axis before merging and collision: a key strip's own blend plus its
+            // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend,
+            // and propagated displacements (eq. 8). Written out here, not in a closure, so that the
+            // AVX2 copy of this function compiles it too (see `crate::cpu`).
+            let mut axis = {
+                if let Some(k) = *key {
+                    let mut axis = blend_strip(j, &key_fits[k].coefficients);
+                    for (p, d) in axis.iter_mut().zip(&displacements[k]) {
+                        *p += *d;
+                    }
+                    axis
+                } else {
+                    let mut total = default_weight;
+                    coefficients.t = default_weight * base.t;
+                    coefficients.s = default_weight * base.s;
+                    for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
+                        *a = default_weight * b;
+                    }
+                    for (key, kernel) in key_fits.iter().zip(&kernels) {
+                        let w = kernel[j];
+                        total += w;
+                        coefficients.t += w * key.coefficients.t;
+                        coefficients.s += w * key.coefficients.s;
+                        for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
+                            *a += w * b;
+                        }
+                    }
+                    coefficients.t /= total;
+                    coefficients.s /= total;
+                    // Drop blend weights under 1 % and renormalise: the blend then touches only the
+                    // few models that matter.
+                    let mut kept = 0.0;
+                    for a in &mut coefficients.alpha {
+                        *a /= total;
+                        if *a < 0.01 {
+                            *a = 0.0;
+                        }
+                        kept += *a;
+                    }
+                    if kept > 0.0 {
+                        for a in &mut coefficients.alpha {
+                            *a /= kept;
+                        }
+                    }
+                    let mut axis = blend_strip(j, &coefficients);
+                    let deform_total = total - default_weight + deform_default_weight;
+                    // On flat f32 views the weighted sums vectorise (the same operations, in the same
+                    // order, as on the Vec3s).
+                    let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
+                    for (kern, disp) in kernels.iter().zip(&displacements) {
+                        let w = kern[j] / deform_total;
+                        if w < 1e-6 {
+                            continue;
+                        }
+                        let disp: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(disp);
+                        for (p, d) in flat.iter_mut().zip(disp) {
+                            *p += *d * w;
+                        }
+                    }
+                    axis
+                }
+            };
             let keep = occupancy.is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
             removed_by_merge += usize::from(!keep);
             if !keep && key.is_none() {
