@@ -1,13 +1,13 @@
 //! The per-strip loops of a suggestion compiled a second time for AVX2, picked at run time.
 //!
-//! The binary is built for baseline x86-64 (SSE2), so that it starts on any x86-64 CPU. A loop run
-//! defined with [`avx2_copy`] is also compiled with AVX2 enabled (wider vectors, SSE4.1's conversions and
-//! roundings) and that copy runs where the CPU has it. The arithmetic is the same either way — Rust
-//! fuses no multiply and add on its own and reorders no floating-point operation, and FMA is not
-//! enabled — so both copies give the same bits (the tests compare them), and a suggestion still
-//! does not depend on the machine. What a copy gains is instructions: the 2,000-strip suggestion
-//! of `examples/profile_suggest.rs` takes ~20 % fewer when the whole crate is built for
-//! x86-64-v3.
+//! The binary is built for baseline x86-64 (SSE2), so that it starts on any x86-64 CPU. A function
+//! defined with [`avx2_copy`] is also compiled with AVX2 enabled (wider vectors, SSE4.1's
+//! conversions and roundings) and that copy runs where the CPU has it: the fit's per-strip pass
+//! (propagation, deformation, merge test), blending, collision, frames and meshes. The arithmetic is
+//! the same either way — Rust fuses no multiply and add on its own and reorders no floating-point
+//! operation, and FMA is not enabled — so both copies give the same bits (the test below compares
+//! them), and a suggestion still does not depend on the machine. What the copies gain is
+//! instructions: 2,000-strip suggestions of `examples/profile_suggest.rs` take about a fifth fewer.
 //!
 //! The only `unsafe` of the crate (in [`avx2_copy`]'s expansion): calling a function compiled for a
 //! feature is sound once the feature has been detected.
