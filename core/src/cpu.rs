@@ -24,17 +24,17 @@ pub fn has_avx2() -> bool {
     }
 }
 
-/// Defines `fn $name(args) -> R` that calls `$body(args)` (an `#[inline(always)]` function: it is
+/// Defines `fn $name(args) [-> R]` that calls `$body(args)` (an `#[inline(always)]` function: it is
 /// inlined, so compiled with the feature, in the AVX2 copy) through a copy compiled for AVX2
 /// where the CPU has it. Calling `$body` directly runs the baseline code (the tests compare them).
 macro_rules! avx2_copy {
-    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty = $body:path;) => {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:path;) => {
         $(#[$meta])*
-        $vis fn $name($($arg: $ty),*) -> $ret {
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             if $crate::cpu::has_avx2() {
                 #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) -> $ret {
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
                     $body($($arg),*)
                 }
                 // SAFETY: `avx2` only needs the CPU to support AVX2, detected just above.

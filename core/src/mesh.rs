@@ -267,7 +267,7 @@ pub(crate) fn mesh_strips_body(strips: &[&Strip], template: &IndexTemplate, mesh
 crate::cpu::avx2_copy! {
     /// [`mesh_strips_body`], compiled for AVX2 where the CPU has it (the same bits: see
     /// [`crate::cpu`]).
-    pub(crate) fn mesh_strips_dispatch(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) -> () = mesh_strips_body;
+    pub(crate) fn mesh_strips_dispatch(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) = mesh_strips_body;
 }
 
 #[cfg(test)]

@@ -383,7 +383,7 @@ crate::cpu::avx2_copy! {
         axes: [&Axis; 4],
         normal_hints: [Vec3; 4],
         out: [&mut [Frame; N_SAMPLES]; 4],
-    ) -> () = bishop_frames_x4_body;
+    ) = bishop_frames_x4_body;
 }
 
 /// The transport of [`bishop_frames_x4`] from the root frames already in `out`.

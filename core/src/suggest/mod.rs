@@ -156,22 +156,10 @@ impl Suggestion {
 /// Hair already accepted, as merging sees it: the occupancy grid of its strips
 /// ([`merge::Occupancy`]). It depends only on the accepted strips, so it is built once when they
 /// change ([`Engine::accepted_hair`]) and reused by every suggestion until then; it belongs to the
-/// engine (head and settings) that built it.
+/// engine (head and settings) that built it. `AcceptedHair::default()` is no accepted hair.
 #[derive(Debug, Clone, Default)]
 pub struct AcceptedHair {
     occupancy: Option<merge::Occupancy>,
-}
-
-impl AcceptedHair {
-    /// No accepted hair: nothing is merged away.
-    pub fn none() -> Self {
-        Self::default()
-    }
-
-    /// Whether there is no accepted hair.
-    pub fn is_empty(&self) -> bool {
-        self.occupancy.is_none()
-    }
 }
 
 /// The engine over one head and database.
@@ -443,63 +431,61 @@ impl<'a> Engine<'a> {
             // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend,
             // and propagated displacements (eq. 8). Written out here, not in a closure, so that the
             // AVX2 copy of this function compiles it too (see `crate::cpu`).
-            let mut axis = {
-                if let Some(k) = *key {
-                    let mut axis = blend_strip(j, &key_fits[k].coefficients);
-                    for (p, d) in axis.iter_mut().zip(&displacements[k]) {
-                        *p += *d;
-                    }
-                    axis
-                } else {
-                    let mut total = default_weight;
-                    coefficients.t = default_weight * base.t;
-                    coefficients.s = default_weight * base.s;
-                    for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
-                        *a = default_weight * b;
-                    }
-                    for (key, kernel) in key_fits.iter().zip(&kernels) {
-                        let w = kernel[j];
-                        total += w;
-                        coefficients.t += w * key.coefficients.t;
-                        coefficients.s += w * key.coefficients.s;
-                        for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
-                            *a += w * b;
-                        }
-                    }
-                    coefficients.t /= total;
-                    coefficients.s /= total;
-                    // Drop blend weights under 1 % and renormalise: the blend then touches only the
-                    // few models that matter.
-                    let mut kept = 0.0;
-                    for a in &mut coefficients.alpha {
-                        *a /= total;
-                        if *a < 0.01 {
-                            *a = 0.0;
-                        }
-                        kept += *a;
-                    }
-                    if kept > 0.0 {
-                        for a in &mut coefficients.alpha {
-                            *a /= kept;
-                        }
-                    }
-                    let mut axis = blend_strip(j, &coefficients);
-                    let deform_total = total - default_weight + deform_default_weight;
-                    // On flat f32 views the weighted sums vectorise (the same operations, in the same
-                    // order, as on the Vec3s).
-                    let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
-                    for (kern, disp) in kernels.iter().zip(&displacements) {
-                        let w = kern[j] / deform_total;
-                        if w < 1e-6 {
-                            continue;
-                        }
-                        let disp: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(disp);
-                        for (p, d) in flat.iter_mut().zip(disp) {
-                            *p += *d * w;
-                        }
-                    }
-                    axis
+            let mut axis = if let Some(k) = *key {
+                let mut axis = blend_strip(j, &key_fits[k].coefficients);
+                for (p, d) in axis.iter_mut().zip(&displacements[k]) {
+                    *p += *d;
                 }
+                axis
+            } else {
+                let mut total = default_weight;
+                coefficients.t = default_weight * base.t;
+                coefficients.s = default_weight * base.s;
+                for (a, b) in coefficients.alpha.iter_mut().zip(&base.alpha) {
+                    *a = default_weight * b;
+                }
+                for (key, kernel) in key_fits.iter().zip(&kernels) {
+                    let w = kernel[j];
+                    total += w;
+                    coefficients.t += w * key.coefficients.t;
+                    coefficients.s += w * key.coefficients.s;
+                    for (a, b) in coefficients.alpha.iter_mut().zip(&key.coefficients.alpha) {
+                        *a += w * b;
+                    }
+                }
+                coefficients.t /= total;
+                coefficients.s /= total;
+                // Drop blend weights under 1 % and renormalise: the blend then touches only the
+                // few models that matter.
+                let mut kept = 0.0;
+                for a in &mut coefficients.alpha {
+                    *a /= total;
+                    if *a < 0.01 {
+                        *a = 0.0;
+                    }
+                    kept += *a;
+                }
+                if kept > 0.0 {
+                    for a in &mut coefficients.alpha {
+                        *a /= kept;
+                    }
+                }
+                let mut axis = blend_strip(j, &coefficients);
+                let deform_total = total - default_weight + deform_default_weight;
+                // On flat f32 views the weighted sums vectorise (the same operations, in the same
+                // order, as on the Vec3s).
+                let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
+                for (kern, disp) in kernels.iter().zip(&displacements) {
+                    let w = kern[j] / deform_total;
+                    if w < 1e-6 {
+                        continue;
+                    }
+                    let disp: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(disp);
+                    for (p, d) in flat.iter_mut().zip(disp) {
+                        *p += *d * w;
+                    }
+                }
+                axis
             };
             let keep = occupancy.is_none_or(|o| !o.overlaps(&axis, self.config.merge_threshold));
             removed_by_merge += usize::from(!keep);
