@@ -30,20 +30,28 @@ pub struct LevelSet {
     distance: Vec<f32>,
     direction: Vec<Vec3>,
     nearest_triangle: Vec<u32>,
-    /// Per cell (indexed by its lowest node): whether the nearest triangles of its corners face in
-    /// clearly different directions (a thin part such as an ear, or a sharp fold), where trilinear
-    /// interpolation of distances is unreliable.
-    thin: Vec<bool>,
     /// The node of largest coordinates.
     upper: Vec3,
     /// `1 / cell`.
     inv_cell: f32,
-    /// Per node, its distance floored to a multiple of [`BOUND_STEP`] cells, in those units
-    /// (0 for distances at or below zero, saturated at 255): what [`LevelSet::lower_bound`] reads.
-    /// A quarter of the bytes of `distance`, so that the collision pass over thousands of strips
-    /// reads a field that stays in the processor's cache (see [`bound_codes`]).
+    /// Per node, two things in one byte, both read by the collision pass over thousands of strips
+    /// (a quarter of the bytes of `distance`, so that it stays in the processor's cache, and one
+    /// array instead of two: the sample that reads a node's bound reads the thin flag of its cell
+    /// a moment later, mostly from the same cache line). The low seven bits: the node's distance
+    /// floored to a multiple of [`BOUND_STEP`] cells, in those units (0 for distances at or below
+    /// zero, saturated at [`BOUND_CODE_MAX`]): what [`LevelSet::lower_bound`] reads. The high bit
+    /// ([`THIN`]), for the cell whose lowest node this is: whether the nearest triangles of its
+    /// corners face in clearly different directions (a thin part such as an ear, or a sharp fold),
+    /// where trilinear interpolation of distances is unreliable.
     bound_code: Vec<u8>,
 }
+
+/// The thin flag of a [`LevelSet::bound_code`].
+const THIN: u8 = 0x80;
+
+/// The largest distance code of a [`LevelSet::bound_code`]: 31.75 cells, beyond which a bound
+/// only decides how far the collision pass skips ahead.
+const BOUND_CODE_MAX: u8 = 0x7f;
 
 /// Step of [`LevelSet::bound_code`], in cells.
 const BOUND_STEP: f32 = 0.25;
@@ -54,24 +62,26 @@ fn bound_unit(cell: f32) -> f32 {
     BOUND_STEP * cell
 }
 
-/// The 8-bit codes of `distance` (see [`LevelSet::bound_code`]). Flooring keeps every code a lower
-/// bound of its node's distance, so the bounds built on it stay lower bounds; they are looser by at
-/// most a quarter cell, which only sends a few more samples near the surface to the exact test.
-/// Where the distance is negative the code is 0; the bound is then `max(−0.87 cell − off, off)`,
-/// `off` either way, as with the true value.
-fn bound_codes(distance: &[f32], cell: f32) -> Vec<u8> {
+/// The codes of `distance` and `thin` (see [`LevelSet::bound_code`]). Flooring keeps every
+/// distance code a lower bound of its node's distance, so the bounds built on it stay lower
+/// bounds; they are looser by at most a quarter cell, which only sends a few more samples near the
+/// surface to the exact test. Where the distance is negative the code is 0; the bound is then
+/// `max(−0.87 cell − off, off)`, `off` either way, as with the true value.
+fn bound_codes(distance: &[f32], thin: &[bool], cell: f32) -> Vec<u8> {
     let unit = bound_unit(cell);
     distance
         .iter()
-        .map(|&d| {
+        .zip(thin)
+        .map(|(&d, &thin)| {
             // `as` saturates at 0 and 255 (and takes NaN to 0).
             let code = (d / unit).floor() as u8;
             // Rounding of the division could put a code one step above the distance.
-            if f32::from(code) * unit > d {
+            let code = if f32::from(code) * unit > d {
                 code.saturating_sub(1)
             } else {
                 code
-            }
+            };
+            code.min(BOUND_CODE_MAX) | if thin { THIN } else { 0 }
         })
         .collect()
 }
@@ -272,11 +282,10 @@ impl LevelSet {
             origin,
             cell,
             dims,
-            bound_code: bound_codes(&distance, cell),
+            bound_code: bound_codes(&distance, &thin, cell),
             distance,
             direction,
             nearest_triangle: from,
-            thin,
         }
     }
 
@@ -348,7 +357,11 @@ impl LevelSet {
                 out.extend_from_slice(&t.to_le_bytes());
             }
         }
-        out.extend(self.thin.iter().map(|&b| u8::from(b)));
+        out.extend(
+            self.bound_code
+                .iter()
+                .map(|&code| u8::from(code & THIN != 0)),
+        );
         out
     }
 
@@ -416,15 +429,15 @@ impl LevelSet {
         if !distance.iter().chain(flat).all(|x| x.is_finite()) {
             return Err(bad("a non-finite value"));
         }
+        let thin: Vec<bool> = flags.iter().map(|&b| b == 1).collect();
         Ok(Self {
             origin,
             cell,
             dims,
-            bound_code: bound_codes(&distance, cell),
+            bound_code: bound_codes(&distance, &thin, cell),
             distance,
             direction,
             nearest_triangle,
-            thin: flags.iter().map(|&b| b == 1).collect(),
             upper,
             inv_cell,
         })
@@ -452,8 +465,8 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        // distance, direction, nearest triangle, thin flag, bound code
-        self.distance.len() * (4 + 12 + 4 + 1 + 1)
+        // distance, direction, nearest triangle, bound code and thin flag
+        self.distance.len() * (4 + 12 + 4 + 1)
     }
 
     /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
@@ -569,7 +582,7 @@ impl LevelSet {
     pub fn lower_bound(&self, p: Vec3) -> f32 {
         let upper = self.upper;
         if p.y < self.origin.y + 4.0 * self.cell {
-            // Near and under the neck cut the nodes are not trusted (see `thin`).
+            // Near and under the neck cut the nodes are not trusted (see the thin flags of `bound_code`).
             return f32::NEG_INFINITY;
         }
         let clamped = p.clamp(self.origin, upper);
@@ -578,7 +591,7 @@ impl LevelSet {
         let i = (local.x as u32 as usize).min(self.dims[0] - 1);
         let j = (local.y as u32 as usize).min(self.dims[1] - 1);
         let k = (local.z as u32 as usize).min(self.dims[2] - 1);
-        let code = self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)];
+        let code = self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)] & BOUND_CODE_MAX;
         let d = f32::from(code) * bound_unit(self.cell);
         // Both are lower bounds: the field is 1-Lipschitz, the code is at most the node's
         // distance, and the head lies inside the grid.
@@ -634,7 +647,7 @@ impl LevelSet {
         let d = Vec4::from_array(index.to_array().map(|at| {
             self.bound_code
                 .get(at as usize)
-                .map_or(f32::NAN, |&code| f32::from(code))
+                .map_or(f32::NAN, |&code| f32::from(code & BOUND_CODE_MAX))
         })) * Vec4::splat(bound_unit(self.cell));
         let off = (ox * ox + oy * oy + oz * oz).sqrt();
         let bound = (d - Vec4::splat(0.87 * self.cell) - off).max(off);
@@ -649,14 +662,14 @@ impl LevelSet {
             return false;
         }
         if local.y < 4.0 {
-            // At and under the neck cut (see `thin`).
+            // At and under the neck cut (see the thin flags of `bound_code`).
             return true;
         }
         let (i, j, k) = (local.x as usize, local.y as usize, local.z as usize);
         if i + 1 >= self.dims[0] || j + 1 >= self.dims[1] || k + 1 >= self.dims[2] {
             return false;
         }
-        self.thin[i + self.dims[0] * (j + self.dims[1] * k)]
+        self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)] & THIN != 0
     }
 
     /// Signed distance at `p` (trilinear), negative inside.
@@ -720,30 +733,42 @@ impl LevelSet {
 mod tests {
     use crate::head::{HM08_HEAD_OBJ, Head, HeadFrame, HeadOptions};
 
-    /// The 8-bit codes never exceed their node's distance, lose at most a step of it below the
-    /// saturation, and are zero at and inside the surface.
+    /// The distance codes never exceed their node's distance, lose at most a step of it below the
+    /// saturation, and are zero at and inside the surface; the thin flags ride along unchanged.
     #[test]
     fn bound_codes_floor_the_distances() {
         let cell = 0.03f32;
         let unit = super::bound_unit(cell);
         let distances: Vec<f32> = (-400..2000)
             .map(|i| i as f32 * 0.0137 * cell)
-            .chain([0.0, -0.0, unit, 3.0 * unit, 255.0 * unit, 1e9, f32::MIN])
+            .chain([
+                0.0,
+                -0.0,
+                unit,
+                3.0 * unit,
+                127.0 * unit,
+                255.0 * unit,
+                1e9,
+                f32::MIN,
+            ])
             .collect();
-        let codes = super::bound_codes(&distances, cell);
-        for (&d, &code) in distances.iter().zip(&codes) {
+        let thin: Vec<bool> = (0..distances.len()).map(|i| i % 3 == 1).collect();
+        let codes = super::bound_codes(&distances, &thin, cell);
+        for ((&d, &code), &thin) in distances.iter().zip(&codes).zip(&thin) {
+            assert_eq!(code & super::THIN != 0, thin, "{d}");
+            let code = code & super::BOUND_CODE_MAX;
             let value = f32::from(code) * unit;
             assert!(value <= d.max(0.0), "{d}: code {code} is {value}");
             if d <= 0.0 {
                 assert_eq!(code, 0, "{d}");
-            } else if d < 255.0 * unit {
+            } else if d < 127.0 * unit {
                 assert!(
                     d - value < unit * 1.0001,
                     "{d}: code {code} loses {}",
                     d - value
                 );
             } else {
-                assert!(code >= 254, "{d}: code {code}");
+                assert!(code >= 126, "{d}: code {code}");
             }
         }
     }

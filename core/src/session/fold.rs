@@ -606,16 +606,23 @@ pub fn recompute_accept(
         })?;
     let used = &guides[guides.len().saturating_sub(engine.config.max_guides.max(1))..];
     let suggestion = engine.fit_style(style, used, &[])?;
+    // The suggestion lists its strips in processing order: where each style index is.
+    let mut at: Vec<(u32, usize)> = suggestion
+        .source
+        .iter()
+        .enumerate()
+        .map(|(k, &index)| (index, k))
+        .collect();
+    at.sort_unstable();
     let mut picked = Vec::with_capacity(accept.strips.len());
     for index in &accept.strips {
-        let k = suggestion
-            .source
-            .binary_search(index)
+        let k = at
+            .binary_search_by_key(index, |&(i, _)| i)
             .map_err(|_| CoreError::Unknown {
                 what: "strip of the suggestion",
                 value: index.to_string(),
             })?;
-        picked.push(&suggestion.strips[k]);
+        picked.push(&suggestion.strips[at[k].1]);
     }
     Ok(QuantisedStrips::of_strips(
         picked,

@@ -6,6 +6,7 @@ use super::geometry::QuantisedStrips;
 use super::op::{Accept, ActorId, Op, OpBody, OpId, StripId, StrokeRole};
 use crate::brush::Stroke;
 use crate::error::{CoreError, Result};
+use crate::strip::Strip;
 use crate::suggest::StyleClassifier;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -129,14 +130,16 @@ pub fn accept(
     }
     let model = scene.model_strips();
     let suggestion = ctx.engine.suggest(&guides, &model, classifier, None)?;
-    let mut strips = Vec::new();
-    let mut picked = Vec::new();
-    for (s, src) in suggestion.strips.iter().zip(&suggestion.source) {
-        if select.picks(s.points[0]) {
-            strips.push(*src);
-            picked.push(s);
-        }
-    }
+    // The op lists the picked strips by their index in the style, ascending.
+    let mut chosen: Vec<(u32, &Strip)> = suggestion
+        .source
+        .iter()
+        .zip(&suggestion.strips)
+        .filter(|(_, s)| select.picks(s.points[0]))
+        .map(|(&src, s)| (src, s))
+        .collect();
+    chosen.sort_unstable_by_key(|&(src, _)| src);
+    let (strips, picked): (Vec<u32>, Vec<&Strip>) = chosen.into_iter().unzip();
     if strips.is_empty() {
         return Err(CoreError::InvalidParameter {
             name: "select",

@@ -159,12 +159,62 @@ pub struct PreparedStyle {
     /// the paper precomputes them after database construction; computing a row when first needed
     /// gives the same numbers without paying for rows no guide ever uses.
     mean_distance_rows: Vec<OnceLock<Vec<f32>>>,
+    /// The order in which a suggestion blends, deforms, collides and frames the strips (and lists
+    /// them): nearby strips one after another (see [`processing_order`]).
+    pub order: Vec<u32>,
     /// Every model's axis of each strip side by side, made the first time the style is fitted (see
     /// [`BlendTable`]).
     blend_table: OnceLock<BlendTable>,
 }
 
-/// The models of every strip for blending, strip-major and in 16 bits: for strip j and model k,
+/// The strips of a style ordered along a Z-order (Morton) curve through a point a sixth of the
+/// way down each base-model strip (ties by index): consecutive strips then lie side by side, so
+/// the collision pass, which reads the head's distance field around every sample, finds most of
+/// what it reads in the processor's cache from the strip before (styles list their strips in the
+/// shuffled order of their roots' blue-noise sampling, which sends every strip to cold memory).
+/// Measured on the 2,000-strip style of `examples/profile_suggest.rs` (callgrind's cache model, a
+/// 512 KiB last level): the collision pass's misses 63 k → 25 k a suggestion. A function of the
+/// style alone, so deterministic.
+fn processing_order(style: &Style) -> Vec<u32> {
+    const PROBE: usize = N_SAMPLES / 6;
+    let probes: Vec<Vec3> = match style.models.first() {
+        Some(base) => base.iter().map(|axis| axis[PROBE]).collect(),
+        None => vec![Vec3::ZERO; style.n_strips()],
+    };
+    let (lo, hi) = probes.iter().filter(|p| p.is_finite()).fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+    );
+    let extent = (hi - lo).max_element();
+    let scale = if extent > 0.0 && extent.is_finite() {
+        1023.0 / extent
+    } else {
+        0.0
+    };
+    // Ten bits per axis, interleaved x, y, z from the lowest bit up.
+    let morton = |p: Vec3| -> u32 {
+        let q = ((p - lo) * scale).clamp(Vec3::ZERO, Vec3::splat(1023.0));
+        let (x, y, z) = (q.x as u32, q.y as u32, q.z as u32);
+        let mut code = 0u32;
+        for bit in 0..10 {
+            code |= ((x >> bit) & 1) << (3 * bit)
+                | ((y >> bit) & 1) << (3 * bit + 1)
+                | ((z >> bit) & 1) << (3 * bit + 2);
+        }
+        code
+    };
+    let mut keyed: Vec<(u32, u32)> = probes
+        .iter()
+        .enumerate()
+        .map(|(j, p)| (if p.is_finite() { morton(*p) } else { u32::MAX }, j as u32))
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, j)| j).collect()
+}
+
+/// The models of every strip for blending, strip-major (in [`PreparedStyle::order`], beside each
+/// strip's mean shape, so that a suggestion reads the table from start to end) and in 16 bits:
+/// for strip j and model k,
 /// the offsets from the mean shape `c_kj − B_j` as integers `q` with `c_kj ≈ B_j + scale_j · q`.
 /// Blending strip j then reads one contiguous block (instead of one axis from each model's array:
 /// a dozen streams through memory, each crossing a page every few strips), and half as many
@@ -175,20 +225,32 @@ pub struct PreparedStyle {
 #[derive(Debug, Clone)]
 struct BlendTable {
     n_models: usize,
-    /// `[strip][model][sample × 3]`.
+    /// `[position][model][sample × 3]`, strip `order[position]`.
     offsets: Vec<i16>,
-    /// Per strip.
+    /// Per position.
     scales: Vec<f32>,
+    /// Per position, the mean shape.
+    means: Vec<Axis>,
+    /// Per strip, its position.
+    position: Vec<u32>,
 }
 
 impl BlendTable {
-    fn new(style: &Style, means: &[Axis]) -> Self {
+    fn new(style: &Style, means: &[Axis], order: &[u32]) -> Self {
         let n_models = style.models.len();
         let width = 3 * N_SAMPLES;
         let mut offsets = Vec::with_capacity(means.len() * n_models * width);
         let mut scales = Vec::with_capacity(means.len());
+        let mut ordered_means = Vec::with_capacity(means.len());
+        let mut position = vec![0u32; means.len()];
         let mut deltas = vec![0.0f32; n_models * width];
-        for (j, mean) in means.iter().enumerate() {
+        for (p, &j) in order.iter().enumerate() {
+            let j = j as usize;
+            let Some(mean) = means.get(j) else {
+                continue;
+            };
+            position[j] = p as u32;
+            ordered_means.push(*mean);
             let mean: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(mean);
             for (model, out) in style.models.iter().zip(deltas.chunks_exact_mut(width)) {
                 let axis: &[f32; 3 * N_SAMPLES] = bytemuck::cast_ref(&model[j]);
@@ -219,6 +281,8 @@ impl BlendTable {
             n_models,
             offsets,
             scales,
+            means: ordered_means,
+            position,
         }
     }
 }
@@ -297,6 +361,7 @@ impl PreparedStyle {
             },
         );
         Self {
+            order: processing_order(style),
             style_index,
             means,
             mean_lengths,
@@ -338,13 +403,14 @@ impl PreparedStyle {
         const WIDTH: usize = 3 * N_SAMPLES;
         let table = self
             .blend_table
-            .get_or_init(|| BlendTable::new(style, &self.means));
-        let (Some(mean), Some(&scale)) = (self.means.get(j), table.scales.get(j)) else {
+            .get_or_init(|| BlendTable::new(style, &self.means, &self.order));
+        let p = table.position.get(j).map_or(usize::MAX, |&p| p as usize);
+        let (Some(mean), Some(&scale)) = (table.means.get(p), table.scales.get(p)) else {
             return [root; N_SAMPLES];
         };
         let block = table
             .offsets
-            .get(j * table.n_models * WIDTH..(j + 1) * table.n_models * WIDTH)
+            .get(p * table.n_models * WIDTH..(p + 1) * table.n_models * WIDTH)
             .unwrap_or(&[]);
         // The weighted sum in integers' units, on flat arrays so that it vectorises.
         let mut mix = [0.0f32; WIDTH];

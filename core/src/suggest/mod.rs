@@ -130,9 +130,11 @@ pub struct Suggestion {
     pub ranking: Vec<StyleScore>,
     /// The classifier's name.
     pub classifier: String,
-    /// The suggested strips (after merging and collision).
+    /// The suggested strips (after merging and collision), in the order the pipeline made them:
+    /// the prepared style's processing order (nearby strips one after another, see
+    /// `index::PreparedStyle::order`), not the style's index order.
     pub strips: Vec<Strip>,
-    /// For each suggested strip, its index in the style.
+    /// For each suggested strip, its index in the style (each index at most once).
     pub source: Vec<u32>,
     /// Strips dropped because they overlap accepted hair.
     pub removed_by_merge: usize,
@@ -426,7 +428,11 @@ impl<'a> Engine<'a> {
         let mut guide_fit = 0.0;
         let mut resolved_keys = vec![None; key_fits.len()];
         let mut pending: Vec<(Axis, usize)> = Vec::with_capacity(FRAME_LANES);
-        for (j, key) in key_of.iter().enumerate() {
+        // In the prepared style's order (nearby strips one after another: see
+        // `index::PreparedStyle::order`), which is the order of the suggested strips.
+        for &j in &prepared.order {
+            let j = j as usize;
+            let key = &key_of[j];
             // The strip's final axis before merging and collision: a key strip's own blend plus its
             // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend,
             // and propagated displacements (eq. 8). Written out here, not in a closure, so that the
