@@ -196,33 +196,6 @@ fn benches(c: &mut Criterion) {
             inside
         })
     });
-    // The walk before the bounds were read in blocks (one bound at a time, each read again by
-    // `resolve_collision`): the same results.
-    group.bench_function("collision_sequential", |b| {
-        b.iter(|| {
-            let mut inside = 0;
-            for (axis, info) in axes.iter().zip(&sized.strips) {
-                let mut axis: hairbrush_core::strip::Axis = *axis;
-                let (mut anchor, mut clear2) = (glam::Vec3::ZERO, -1.0f32);
-                for p in axis.iter_mut().skip(1) {
-                    if (*p - anchor).length_squared() <= clear2 {
-                        continue;
-                    }
-                    let bound = head.level_set().lower_bound(*p);
-                    if bound >= info.clearance {
-                        anchor = *p;
-                        clear2 = (bound - info.clearance) * (bound - info.clearance);
-                        continue;
-                    }
-                    let (q, still) = head.resolve_collision(*p, info.clearance);
-                    *p = q;
-                    inside += usize::from(still);
-                }
-                black_box(&axis);
-            }
-            inside
-        })
-    });
     group.bench_function("frames", |b| {
         b.iter(|| {
             axes.iter()

@@ -637,44 +637,40 @@ impl Head {
     /// samples are still inside. The distance field is 1-Lipschitz, so a sample within
     /// `L − clearance` of a sample whose distance is at least `L` is clear whatever its own (looser)
     /// bound says: along a strip that leaves the head most samples are cleared by a squared-distance
-    /// test, without the exact path.
+    /// test, without reading the field at all.
     pub fn resolve_axis_collision(&self, axis: &mut [Vec3], clearance: f32) -> usize {
         resolve_axis_collision_dispatch(self, axis, clearance)
     }
 
     /// [`Head::resolve_axis_collision`]'s work, baseline code where it is called directly.
+    ///
+    /// Each sample's bound is read only when the last clear sample does not already cover it.
+    /// (Until session 24 the bounds of 32 samples were read at once, so that their reads from
+    /// memory overlapped: the same results, but a third of the bounds read for nothing. Since a
+    /// suggestion collides nearby strips one after another (`PreparedStyle::order`), most reads
+    /// hit the cache, and reading on demand is 3–5 % faster in the whole fit and meshes, measured
+    /// alternately in one process.)
     #[inline(always)]
     pub(crate) fn resolve_axis_collision_body(&self, axis: &mut [Vec3], clearance: f32) -> usize {
-        // The lower bounds of a block of samples are read first, all at once: the reads are then
-        // independent and overlap (the field is larger than the processor's cache, and the walk
-        // below depends on each answer). Moving one sample out of the head changes no other
-        // sample's bound, so this is the sample-by-sample walk exactly, with some bounds unused.
-        const BLOCK: usize = 32;
         let mut inside = 0usize;
         // The last sample known clear, and the square of how far from it others are clear too.
         let mut anchor = Vec3::ZERO;
         let mut clear_radius_squared = -1.0f32;
-        let n = axis.len();
-        let mut start = 1;
-        while start < n {
-            let block = &mut axis[start..(start + BLOCK).min(n)];
-            start += block.len();
-            let mut bounds = [0.0f32; BLOCK];
-            self.level_set.lower_bounds(block, &mut bounds);
-            for (p, &bound) in block.iter_mut().zip(&bounds) {
-                if (*p - anchor).length_squared() <= clear_radius_squared {
-                    continue;
-                }
-                if bound >= clearance {
-                    anchor = *p;
-                    let slack = bound - clearance;
-                    clear_radius_squared = slack * slack;
-                    continue;
-                }
-                let (q, still_inside) = self.resolve_collision_near(*p, clearance);
-                *p = q;
-                inside += usize::from(still_inside);
+        for p in axis.iter_mut().skip(1) {
+            if (*p - anchor).length_squared() <= clear_radius_squared {
+                continue;
             }
+            let bound = self.level_set.lower_bound(*p);
+            if bound >= clearance {
+                anchor = *p;
+                let slack = bound - clearance;
+                clear_radius_squared = slack * slack;
+                continue;
+            }
+            // Moving one sample out of the head changes no other sample's bound.
+            let (q, still_inside) = self.resolve_collision_near(*p, clearance);
+            *p = q;
+            inside += usize::from(still_inside);
         }
         inside
     }

@@ -9,7 +9,7 @@
 
 use crate::error::{CoreError, Result};
 use crate::geom::{Feature, closest_point_triangle};
-use glam::{Vec3, Vec4};
+use glam::Vec3;
 
 /// The triangle soup a level set is built from, with the pseudonormals that sign distances.
 pub trait SignedSurface {
@@ -579,6 +579,7 @@ impl LevelSet {
     /// A cheap lower bound of the signed distance at `p`: the value of the nearest node minus the
     /// largest change possible within half a cell diagonal (distance fields are 1-Lipschitz). One
     /// memory read.
+    #[inline]
     pub fn lower_bound(&self, p: Vec3) -> f32 {
         let upper = self.upper;
         if p.y < self.origin.y + 4.0 * self.cell {
@@ -597,61 +598,6 @@ impl LevelSet {
         // distance, and the head lies inside the grid.
         let off = out.length();
         (d - 0.87 * self.cell - off).max(off)
-    }
-
-    /// [`LevelSet::lower_bound`] of each of `points` into `bounds` (the same values, bit for bit),
-    /// four points at a time in vector lanes: the same operations per lane (the clamp, the cell, the
-    /// length and the bound round as the scalar ones do; the node index, an integer under 2²⁴, is
-    /// exact in f32). Grids of 2²⁴ nodes or more, and the last points of a short tail, go one by
-    /// one.
-    #[inline(always)]
-    pub fn lower_bounds(&self, points: &[Vec3], bounds: &mut [f32]) {
-        let n = points.len().min(bounds.len());
-        let (points, bounds) = (&points[..n], &mut bounds[..n]);
-        let vector = self.distance.len() < (1 << 24);
-        let mut done = 0;
-        if vector {
-            for (p, b) in points.chunks_exact(4).zip(bounds.chunks_exact_mut(4)) {
-                b.copy_from_slice(&self.lower_bound_x4([p[0], p[1], p[2], p[3]]));
-            }
-            done = n - n % 4;
-        }
-        for (p, b) in points[done..].iter().zip(&mut bounds[done..]) {
-            *b = self.lower_bound(*p);
-        }
-    }
-
-    fn lower_bound_x4(&self, p: [Vec3; 4]) -> [f32; 4] {
-        let lanes = |f: fn(Vec3) -> f32| Vec4::new(f(p[0]), f(p[1]), f(p[2]), f(p[3]));
-        let (px, py, pz) = (lanes(|v| v.x), lanes(|v| v.y), lanes(|v| v.z));
-        let neck = py.cmplt(Vec4::splat(self.origin.y + 4.0 * self.cell));
-        // `Vec3::clamp` is `max(min).min(max)`, with the same comparisons as these.
-        let clamp = |v: Vec4, lo: f32, hi: f32| v.max(Vec4::splat(lo)).min(Vec4::splat(hi));
-        let cx = clamp(px, self.origin.x, self.upper.x);
-        let cy = clamp(py, self.origin.y, self.upper.y);
-        let cz = clamp(pz, self.origin.z, self.upper.z);
-        let (ox, oy, oz) = (px - cx, py - cy, pz - cz);
-        let inv = Vec4::splat(self.inv_cell);
-        let half = Vec4::splat(0.5);
-        // `local as u32` truncates, and `local` is positive: `trunc`, then the same upper clamp.
-        let node = |c: Vec4, origin: f32, dim: usize| {
-            ((c - Vec4::splat(origin)) * inv + half)
-                .trunc()
-                .min(Vec4::splat((dim - 1) as f32))
-        };
-        let i = node(cx, self.origin.x, self.dims[0]);
-        let j = node(cy, self.origin.y, self.dims[1]);
-        let k = node(cz, self.origin.z, self.dims[2]);
-        let index =
-            i + Vec4::splat(self.dims[0] as f32) * (j + Vec4::splat(self.dims[1] as f32) * k);
-        let d = Vec4::from_array(index.to_array().map(|at| {
-            self.bound_code
-                .get(at as usize)
-                .map_or(f32::NAN, |&code| f32::from(code & BOUND_CODE_MAX))
-        })) * Vec4::splat(bound_unit(self.cell));
-        let off = (ox * ox + oy * oy + oz * oz).sqrt();
-        let bound = (d - Vec4::splat(0.87 * self.cell) - off).max(off);
-        Vec4::select(neck, Vec4::splat(f32::NEG_INFINITY), bound).to_array()
     }
 
     /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
