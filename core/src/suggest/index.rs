@@ -4,7 +4,7 @@
 //! distance), so candidates come out of the tree in an order that lets the search stop as soon as
 //! the bound passes the best exact distance.
 
-use crate::db::{Database, Layer, Style};
+use crate::db::{Database, Layer, StripInfo, Style};
 use crate::distance::distance_strip_strip_with_lengths;
 use crate::strip::{Axis, N_SAMPLES, axis_length};
 use glam::Vec3;
@@ -162,6 +162,8 @@ pub struct PreparedStyle {
     /// The order in which a suggestion blends, deforms, collides and frames the strips (and lists
     /// them): nearby strips one after another (see [`processing_order`]).
     pub order: Vec<u32>,
+    /// The style's per-strip topology in that order: `ordered_strips[p]` is `style.strips[order[p]]`.
+    pub ordered_strips: Vec<StripInfo>,
     /// Every model's axis of each strip side by side, made the first time the style is fitted (see
     /// [`BlendTable`]).
     blend_table: OnceLock<BlendTable>,
@@ -360,8 +362,10 @@ impl PreparedStyle {
                 (lo, hi)
             },
         );
+        let order = processing_order(style);
         Self {
-            order: processing_order(style),
+            ordered_strips: order.iter().map(|&j| style.strips[j as usize]).collect(),
+            order,
             style_index,
             means,
             mean_lengths,

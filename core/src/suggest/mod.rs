@@ -16,7 +16,7 @@ pub mod merge;
 pub mod params;
 
 use crate::brush::root_fixed_weight;
-use crate::db::Style;
+use crate::db::{StripInfo, Style};
 use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
@@ -33,8 +33,8 @@ const FRAME_LANES: usize = 4;
 /// Frames a batch of axes of `style` together and appends their strips: the same strips as
 /// [`Strip::from_axis`] of each, in order.
 #[inline(always)]
-fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], style: &Style) {
-    let infos = batch.map(|(_, j)| &style.strips[j]);
+fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], infos: &[StripInfo]) {
+    let infos = batch.map(|(_, p)| &infos[p]);
     let start = strips.len();
     for ((axis, _), info) in batch.iter().zip(infos) {
         strips.push(Strip::with_frames(
@@ -384,18 +384,23 @@ impl<'a> Engine<'a> {
         // Kernel weights of every basis to every key (eq. 7), from d_SM between mean shapes.
         let default_weight = libm::expf(-self.config.default_distance_sigmas);
         let deform_default_weight = libm::expf(-self.config.deform_default_distance_sigmas);
+        // Both per strip in the prepared style's processing order (see below), so that the
+        // per-strip pass reads them from start to end.
         let kernels: Vec<Vec<f32>> = key_fits
             .iter()
             .map(|key| {
+                let row = prepared.mean_distances(key.strip as usize);
                 prepared
-                    .mean_distances(key.strip as usize)
+                    .order
                     .iter()
-                    .map(|d| libm::expf(-d / sigma))
+                    .map(|&j| libm::expf(-row[j as usize] / sigma))
                     .collect()
             })
             .collect();
-        let key_of: Vec<Option<usize>> = (0..n)
-            .map(|j| key_fits.iter().position(|k| k.strip as usize == j))
+        let key_of: Vec<Option<usize>> = prepared
+            .order
+            .iter()
+            .map(|&j| key_fits.iter().position(|k| k.strip == j))
             .collect();
 
         // Coefficient propagation (eq. 7), blending and deformation (eq. 8) in one pass per strip.
@@ -429,10 +434,13 @@ impl<'a> Engine<'a> {
         let mut resolved_keys = vec![None; key_fits.len()];
         let mut pending: Vec<(Axis, usize)> = Vec::with_capacity(FRAME_LANES);
         // In the prepared style's order (nearby strips one after another: see
-        // `index::PreparedStyle::order`), which is the order of the suggested strips.
-        for &j in &prepared.order {
+        // `index::PreparedStyle::order`), which is the order of the suggested strips; `p` is the
+        // position in that order, `j` the strip's index in the style.
+        let infos = &prepared.ordered_strips;
+        for (p, &j) in prepared.order.iter().enumerate() {
             let j = j as usize;
-            let key = &key_of[j];
+            let key = &key_of[p];
+            let info = &infos[p];
             // The strip's final axis before merging and collision: a key strip's own blend plus its
             // displacement to the guide; any other strip's propagated coefficients (eq. 7), blend,
             // and propagated displacements (eq. 8). Written out here, not in a closure, so that the
@@ -451,7 +459,7 @@ impl<'a> Engine<'a> {
                     *a = default_weight * b;
                 }
                 for (key, kernel) in key_fits.iter().zip(&kernels) {
-                    let w = kernel[j];
+                    let w = kernel[p];
                     total += w;
                     coefficients.t += w * key.coefficients.t;
                     coefficients.s += w * key.coefficients.s;
@@ -476,13 +484,13 @@ impl<'a> Engine<'a> {
                         *a /= kept;
                     }
                 }
-                let mut axis = blend_strip(j, &coefficients);
+                let mut axis = prepared.blend_strip(style, j, info.root, &coefficients);
                 let deform_total = total - default_weight + deform_default_weight;
                 // On flat f32 views the weighted sums vectorise (the same operations, in the same
                 // order, as on the Vec3s).
                 let flat: &mut [f32; 3 * N_SAMPLES] = bytemuck::cast_mut(&mut axis);
                 for (kern, disp) in kernels.iter().zip(&displacements) {
-                    let w = kern[j] / deform_total;
+                    let w = kern[p] / deform_total;
                     if w < 1e-6 {
                         continue;
                     }
@@ -498,7 +506,6 @@ impl<'a> Engine<'a> {
             if !keep && key.is_none() {
                 continue;
             }
-            let info = &style.strips[j];
             inside_head += self.head.resolve_axis_collision(&mut axis, info.clearance);
             if let Some(k) = *key {
                 resolved_keys[k] = Some(axis);
@@ -507,15 +514,15 @@ impl<'a> Engine<'a> {
                 }
             }
             // Frames four strips at a time (see `bishop_frames_x4`).
-            pending.push((axis, j));
+            pending.push((axis, p));
             if let Ok(batch) = <&[(Axis, usize); FRAME_LANES]>::try_from(pending.as_slice()) {
-                push_framed(&mut strips, batch, style);
+                push_framed(&mut strips, batch, infos);
                 pending.clear();
             }
             source.push(j as u32);
         }
-        for (axis, j) in pending.drain(..) {
-            let info = &style.strips[j];
+        for (axis, p) in pending.drain(..) {
+            let info = &infos[p];
             strips.push(Strip::from_axis(axis, info.style, info.root_normal));
         }
         for (key, axis) in key_fits.iter().zip(&resolved_keys) {
