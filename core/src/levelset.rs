@@ -578,8 +578,9 @@ impl LevelSet {
 
     /// A cheap lower bound of the signed distance at `p`: the value of the nearest node minus the
     /// largest change possible within half a cell diagonal (distance fields are 1-Lipschitz). One
-    /// memory read.
-    #[inline]
+    /// memory read. Inlined always: the collision walk's AVX2 copy calls it for most samples it
+    /// does not skip (2–4 % of a 2,000-strip fit + meshes against a call, alternated in one process).
+    #[inline(always)]
     pub fn lower_bound(&self, p: Vec3) -> f32 {
         let upper = self.upper;
         if p.y < self.origin.y + 4.0 * self.cell {
