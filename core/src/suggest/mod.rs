@@ -30,8 +30,9 @@ pub use index::DbIndex;
 /// Strips framed together (see [`crate::strip::bishop_frames_x4`]).
 const FRAME_LANES: usize = 4;
 
-/// Frames a batch of axes of `style` together and appends their strips: the same strips as
-/// [`Strip::from_axis`] of each, in order.
+/// Frames a batch of axes together and appends their strips: the same strips as
+/// [`Strip::from_axis`] of each, in order. Each axis comes with its position in `infos` (the
+/// prepared style's strips in processing order).
 #[inline(always)]
 fn push_framed(strips: &mut Vec<Strip>, batch: &[(Axis, usize); FRAME_LANES], infos: &[StripInfo]) {
     let infos = batch.map(|(_, p)| &infos[p]);
