@@ -175,7 +175,8 @@ pub struct PreparedStyle {
 /// what it reads in the processor's cache from the strip before (styles list their strips in the
 /// shuffled order of their roots' blue-noise sampling, which sends every strip to cold memory).
 /// Measured on the 2,000-strip style of `examples/profile_suggest.rs` (callgrind's cache model, a
-/// 512 KiB last level): the collision pass's misses 63 k → 25 k a suggestion. A function of the
+/// 512 KiB last level): the collision pass's misses 72 k → 11 k a suggestion, with its bounds read
+/// on demand (`Head::resolve_axis_collision_body`). A function of the
 /// style alone, so deterministic.
 fn processing_order(style: &Style) -> Vec<u32> {
     const PROBE: usize = N_SAMPLES / 6;
@@ -392,23 +393,43 @@ impl PreparedStyle {
         root: Vec3,
         c: &super::fit::Coefficients,
     ) -> Axis {
-        blend_strip_dispatch(self, style, j, root, c)
+        let position = self
+            .blend_table(style)
+            .position
+            .get(j)
+            .map_or(usize::MAX, |&p| p as usize);
+        self.blend_at(style, position, root, c)
     }
 
-    /// [`PreparedStyle::blend_strip`] inlined where it is called: baseline code (see [`crate::cpu`]).
+    /// [`PreparedStyle::blend_strip`] of the strip at `position` in [`PreparedStyle::order`]
+    /// (what the per-strip pass, which walks that order, already knows).
+    pub(crate) fn blend_at(
+        &self,
+        style: &Style,
+        position: usize,
+        root: Vec3,
+        c: &super::fit::Coefficients,
+    ) -> Axis {
+        blend_strip_dispatch(self, style, position, root, c)
+    }
+
+    /// The blend table, made from `style` the first time.
+    fn blend_table(&self, style: &Style) -> &BlendTable {
+        self.blend_table
+            .get_or_init(|| BlendTable::new(style, &self.means, &self.order))
+    }
+
+    /// [`PreparedStyle::blend_at`] inlined where it is called: baseline code (see [`crate::cpu`]).
     #[inline(always)]
     pub(crate) fn blend_strip_body(
         &self,
         style: &Style,
-        j: usize,
+        p: usize,
         root: Vec3,
         c: &super::fit::Coefficients,
     ) -> Axis {
         const WIDTH: usize = 3 * N_SAMPLES;
-        let table = self
-            .blend_table
-            .get_or_init(|| BlendTable::new(style, &self.means, &self.order));
-        let p = table.position.get(j).map_or(usize::MAX, |&p| p as usize);
+        let table = self.blend_table(style);
         let (Some(mean), Some(&scale)) = (table.means.get(p), table.scales.get(p)) else {
             return [root; N_SAMPLES];
         };
@@ -651,7 +672,7 @@ crate::cpu::avx2_copy! {
     pub(crate) fn blend_strip_dispatch(
         prepared: &PreparedStyle,
         style: &Style,
-        j: usize,
+        position: usize,
         root: Vec3,
         c: &super::fit::Coefficients,
     ) -> Axis = PreparedStyle::blend_strip_body;

@@ -485,7 +485,7 @@ impl<'a> Engine<'a> {
                         *a /= kept;
                     }
                 }
-                let mut axis = prepared.blend_strip(style, j, info.root, &coefficients);
+                let mut axis = prepared.blend_at(style, p, info.root, &coefficients);
                 let deform_total = total - default_weight + deform_default_weight;
                 // On flat f32 views the weighted sums vectorise (the same operations, in the same
                 // order, as on the Vec3s).
