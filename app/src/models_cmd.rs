@@ -61,6 +61,12 @@ pub struct TrainArgs {
     /// (0, the default: independent offsets at every point).
     #[arg(long, default_value_t = Perturbation::default().jitter_width)]
     pub jitter_width: f32,
+    /// Width of the two shared layers every pair of strips goes through (the paper's network: 256).
+    #[arg(long, default_value_t = 256)]
+    pub pair_hidden: usize,
+    /// Width of the layer after the max over pairs (the paper's network: 128).
+    #[arg(long, default_value_t = 128)]
+    pub head_hidden: usize,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
     pub out: PathBuf,
@@ -166,7 +172,19 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
         bail!("--out must name a .safetensors file");
     }
     let world = World::load(DEFAULT_SEED)?;
-    let config = Config::paper(world.db.styles.iter().map(|s| s.id.clone()).collect());
+    for (name, width) in [
+        ("--pair-hidden", args.pair_hidden),
+        ("--head-hidden", args.head_hidden),
+    ] {
+        if !(8..=4096).contains(&width) {
+            bail!("{name} must be 8..=4096");
+        }
+    }
+    let config = Config {
+        pair_hidden: args.pair_hidden,
+        head_hidden: args.head_hidden,
+        ..Config::paper(world.db.styles.iter().map(|s| s.id.clone()).collect())
+    };
     let settings = TrainConfig {
         seed: args.seed,
         epochs: args.epochs,

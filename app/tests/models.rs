@@ -125,6 +125,35 @@ fn a_short_training_run_writes_weights_that_load() {
         .concat();
         assert_eq!(json_of(&hairbrush(&args))["n_queries"].as_u64(), Some(10));
     }
+    // Other widths: recorded in the metadata, and the weights load with them.
+    let narrow = dir.join("narrow.safetensors");
+    let n = narrow.display().to_string();
+    let widths = [
+        "--pair-hidden",
+        "32",
+        "--head-hidden",
+        "16",
+        "--out",
+        n.as_str(),
+    ];
+    let out = hairbrush(&[&short[..], &widths[..]].concat());
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("narrow.json")).expect("metadata"))
+            .expect("json");
+    assert_eq!(meta["config"]["pair_hidden"], 32);
+    assert_eq!(meta["config"]["head_hidden"], 16);
+    let args = ["eval", "--weights", &n, "--per-count", "2", "--json"];
+    assert_eq!(json_of(&hairbrush(&args))["n_queries"].as_u64(), Some(10));
+    for flag in ["--pair-hidden", "--head-hidden"] {
+        let out = hairbrush(&["train", flag, "0", "--out", &w]);
+        assert!(!out.status.success(), "{flag} 0 accepted");
+        assert!(String::from_utf8_lossy(&out.stderr).contains(flag));
+    }
     for cmd in [&["eval"][..], &["train", "--out", &w][..]] {
         let out = hairbrush(&[cmd, &["--jitter-width", "2"][..]].concat());
         assert!(!out.status.success());
