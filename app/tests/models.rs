@@ -39,6 +39,17 @@ fn eval_reports_the_documented_fields() {
     );
 }
 
+/// Runs `hairbrush train` with `args`, which must succeed, and reads the metadata it wrote.
+fn trained(args: &[&str], meta: &std::path::Path) -> serde_json::Value {
+    let out = hairbrush(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&std::fs::read(meta).expect("metadata")).expect("json")
+}
+
 #[test]
 fn a_short_training_run_writes_weights_that_load() {
     let dir = temp_dir("train");
@@ -54,15 +65,10 @@ fn a_short_training_run_writes_weights_that_load() {
         "--seed",
         "4",
     ];
-    let out = hairbrush(&[&short[..], &["--out", w.as_str()]].concat());
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let meta = trained(
+        &[&short[..], &["--out", w.as_str()]].concat(),
+        &dir.join("net.json"),
     );
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("net.json")).expect("metadata"))
-            .expect("json");
     assert_eq!(meta["format"], "hairbrush-pairnet");
     assert_eq!(meta["seed"], 4);
     assert_eq!(meta["steps"], 10);
@@ -136,15 +142,10 @@ fn a_short_training_run_writes_weights_that_load() {
         "--out",
         n.as_str(),
     ];
-    let out = hairbrush(&[&short[..], &widths[..]].concat());
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let meta = trained(
+        &[&short[..], &widths[..]].concat(),
+        &dir.join("narrow.json"),
     );
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("narrow.json")).expect("metadata"))
-            .expect("json");
     assert_eq!(meta["config"]["pair_hidden"], 32);
     assert_eq!(meta["config"]["head_hidden"], 16);
     let args = ["eval", "--weights", &n, "--per-count", "2", "--json"];
