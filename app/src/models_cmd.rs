@@ -62,10 +62,10 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = Perturbation::default().jitter_width)]
     pub jitter_width: f32,
     /// Width of the two shared layers every pair of strips goes through (the paper's network: 256).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = Config::paper(Vec::new()).pair_hidden)]
     pub pair_hidden: usize,
     /// Width of the layer after the max over pairs (the paper's network: 128).
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = Config::paper(Vec::new()).head_hidden)]
     pub head_hidden: usize,
     /// Output weights (.safetensors); the metadata goes beside it (.json).
     #[arg(long)]
@@ -171,7 +171,6 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
     if args.out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         bail!("--out must name a .safetensors file");
     }
-    let world = World::load(DEFAULT_SEED)?;
     for (name, width) in [
         ("--pair-hidden", args.pair_hidden),
         ("--head-hidden", args.head_hidden),
@@ -180,6 +179,7 @@ pub fn run_train(args: &TrainArgs) -> Result<()> {
             bail!("{name} must be 8..=4096");
         }
     }
+    let world = World::load(DEFAULT_SEED)?;
     let config = Config {
         pair_hidden: args.pair_hidden,
         head_hidden: args.head_hidden,
