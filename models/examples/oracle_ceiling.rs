@@ -1,6 +1,7 @@
 //! How well can a network of the shipped kind do on the held-out set when nothing is left to
 //! generalise? An oracle: the shipped recipe (`TrainConfig::default()` but for the epochs), trained
-//! on queries drawn from the held-out variations themselves instead of the training pool, then
+//! on queries drawn from the held-out variations themselves instead of the training pool (half of
+//! a scalp style's mixed from its two, as the recipe mixes training models), then
 //! evaluated on the held-out set exactly as `hairbrush eval` draws it (other strips, other
 //! perturbations, the same models). What it misses comes from the queries alone — strips that
 //! neighbouring styles share, drawings shifted as far as the styles differ — not from variations
@@ -8,7 +9,8 @@
 //! variations could close.
 //!
 //! `cargo run --release -p hairbrush-models --example oracle_ceiling -- [EPOCHS] [PER_COUNT]`
-//! (defaults 240 and 250; 240 epochs take ~15 minutes on two cores). Prints one JSON line.
+//! (defaults 240 and 250; 240 epochs took 528 s and 960 epochs 2,811 s in session 26). Prints one
+//! JSON line, and the most frequent mistakes on stderr.
 
 use hairbrush_core::db::{DEFAULT_SEED, Database};
 use hairbrush_core::head::Head;
