@@ -5,8 +5,9 @@
 //! evaluated on the held-out set exactly as `hairbrush eval` draws it (other strips, other
 //! perturbations, the same models). What it misses comes from the queries alone — strips that
 //! neighbouring styles share, drawings shifted as far as the styles differ — not from variations
-//! training never saw; so it estimates how much of the gap to a top-1 target training on better
-//! variations could close.
+//! training never saw, nor from a style's other shapes. The gap between it and the real recipe is
+//! what telling styles apart over their whole continuum of variations costs (`pool_gap` shows
+//! that little of it is generalisation to unseen ones).
 //!
 //! `cargo run --release -p hairbrush-models --example oracle_ceiling -- [EPOCHS] [PER_COUNT]`
 //! (defaults 240 and 250; 240 epochs took 528 s and 960 epochs 2,811 s in session 26). Prints one
