@@ -19,8 +19,7 @@ use std::time::Instant;
 pub const CHECK_SEED: u64 = 0xc4ec_0001;
 /// Queries per strip count in the check set.
 pub const CHECK_PER_COUNT: usize = 20;
-/// Seed of the held-out evaluation set (training draws from other streams and other models).
-pub const EVAL_SEED: u64 = 0xe7a1_0001;
+pub use hairbrush_models::eval::EVAL_SEED;
 
 /// Arguments of `train`.
 #[derive(Debug, clap::Args)]

@@ -17,14 +17,11 @@ use hairbrush_core::db::{DEFAULT_SEED, Database};
 use hairbrush_core::head::Head;
 use hairbrush_models::classifier::PairNet;
 use hairbrush_models::data::{Split, models_of};
-use hairbrush_models::eval::{evaluate, held_out};
+use hairbrush_models::eval::{EVAL_SEED, evaluate, held_out};
 use hairbrush_models::features::Perturbation;
 use hairbrush_models::net::Config;
 use hairbrush_models::train::{TrainConfig, train};
 use std::error::Error;
-
-/// `hairbrush eval`'s seed (`app/src/models_cmd.rs`).
-const EVAL_SEED: u64 = 0xe7a1_0001;
 
 fn main() -> Result<(), Box<dyn Error>> {
     let mut args = std::env::args().skip(1);
@@ -61,24 +58,24 @@ fn main() -> Result<(), Box<dyn Error>> {
     let net = PairNet::from_model(model, config, head.frame(), "oracle".into())?;
     let queries = held_out(&db, &head, per_count, EVAL_SEED, &Perturbation::default());
     let report = evaluate(&net, &db, &queries, true)?;
-    let by_strips: Vec<String> = report
-        .by_strips
-        .iter()
-        .map(|(k, a)| format!("\"{k}\": {:.4}", a.top1))
-        .collect();
-    let by_kind: Vec<String> = report
-        .by_kind
-        .iter()
-        .map(|(k, a)| format!("\"{k}\": {:.4}", a.top1))
-        .collect();
-    println!(
-        "{{\"epochs\": {epochs}, \"train_seconds\": {seconds:.0}, \"n_queries\": {}, \"top1\": {:.4}, \"top5\": {:.4}, \"by_strips_top1\": {{{}}}, \"by_kind_top1\": {{{}}}}}",
-        report.n_queries,
-        report.top1,
-        report.top5,
-        by_strips.join(", "),
-        by_kind.join(", ")
-    );
+    // Four decimals, as the figures are quoted.
+    let round = |x: f64| (x * 1e4).round() / 1e4;
+    let top1_of = |groups: Vec<(String, f64)>| -> serde_json::Map<String, serde_json::Value> {
+        groups
+            .into_iter()
+            .map(|(k, a)| (k, round(a).into()))
+            .collect()
+    };
+    let line = serde_json::json!({
+        "epochs": epochs,
+        "train_seconds": seconds.round(),
+        "n_queries": report.n_queries,
+        "top1": round(report.top1),
+        "top5": round(report.top5),
+        "by_strips_top1": top1_of(report.by_strips.iter().map(|(k, a)| (k.to_string(), a.top1)).collect()),
+        "by_kind_top1": top1_of(report.by_kind.iter().map(|(k, a)| (k.clone(), a.top1)).collect()),
+    });
+    println!("{line}");
     for c in report.confusions.iter().take(8) {
         eprintln!("{} -> {}: {}", c.style, c.predicted, c.n);
     }

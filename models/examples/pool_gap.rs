@@ -12,13 +12,11 @@ use hairbrush_core::db::{DEFAULT_SEED, Database};
 use hairbrush_core::head::Head;
 use hairbrush_models::classifier::PairNet;
 use hairbrush_models::data::{Query, Split, queries, training_pool};
-use hairbrush_models::eval::{STRIP_COUNTS, evaluate, held_out};
+use hairbrush_models::eval::{EVAL_SEED, STRIP_COUNTS, evaluate, held_out};
 use hairbrush_models::features::Perturbation;
 use hairbrush_models::train::TrainConfig;
 use std::error::Error;
 
-/// `hairbrush eval`'s seed (`app/src/models_cmd.rs`).
-const EVAL_SEED: u64 = 0xe7a1_0001;
 const PER_COUNT: usize = 1000;
 
 fn report(name: &str, net: &PairNet, db: &Database, qs: &[Query]) -> Result<(), Box<dyn Error>> {

@@ -17,6 +17,10 @@ use std::time::Instant;
 /// Strip counts of the held-out set.
 pub const STRIP_COUNTS: [usize; 5] = [1, 2, 3, 6, 10];
 
+/// Seed of the held-out evaluation set that `hairbrush eval` and every published figure use
+/// (training draws from other streams and other models).
+pub const EVAL_SEED: u64 = 0xe7a1_0001;
+
 /// The held-out set: `per_count` queries for each of [`STRIP_COUNTS`], styles in turn, strokes
 /// perturbed by `perturbation` (the default one for every published figure;
 /// [`Perturbation::NONE`] to see what the variations alone cost).
