@@ -9,8 +9,11 @@
 //! them), and a suggestion still does not depend on the machine. What the copies gain is
 //! instructions: 2,000-strip suggestions of `examples/profile_suggest.rs` take about a fifth fewer.
 //!
-//! The only `unsafe` of the crate (in [`avx2_copy`]'s expansion): calling a function compiled for a
-//! feature is sound once the feature has been detected.
+//! The module also holds [`prefetch`], a cache hint for the streams a suggestion reads and writes
+//! strip by strip.
+//!
+//! The only `unsafe` of the crate is here: in [`avx2_copy`]'s expansion (calling a function
+//! compiled for a feature is sound once the feature has been detected) and in [`prefetch`].
 
 /// Whether [`avx2_copy`]'s functions run the AVX2 copy on this CPU.
 pub fn has_avx2() -> bool {
@@ -46,6 +49,40 @@ macro_rules! avx2_copy {
     };
 }
 pub(crate) use avx2_copy;
+
+/// Asks the CPU to bring the `bytes` bytes from `start` into its caches (`PREFETCHT0`, one per
+/// 64-byte line), for a stream the suggestion will read or write a little later that the
+/// hardware prefetchers do not cover: the next strips' blend offsets, the next strips a mesh is
+/// made of, and the output slot a strip is about to be written to. A hint only: it reads and
+/// writes nothing a program can observe and never faults, so any address is sound, a dangling one
+/// included. Elsewhere than on x86-64 it does nothing.
+///
+/// Measured alternately in one process (`examples/profile_suggest.rs`, 2,000 strips, three rounds
+/// of 200 runs a side, the same digests), session 27: the blend offsets two strips ahead, p50
+/// −4 to −9 %; the mesh's strip two ahead, the mesh stage p50 −10 to −16 %; the output slot two
+/// strips ahead, p50 −5 % without accepted hair. Prefetching the mean shapes or the mesh's
+/// output arrays as well made no difference or was slower (as the collision walk's bound codes
+/// were, session 26).
+#[inline(always)]
+pub(crate) fn prefetch<T>(start: *const T, bytes: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let start = start.cast::<i8>();
+        for offset in (0..bytes).step_by(64) {
+            // SAFETY: `prefetcht0` is a hint: it accesses no memory architecturally and does not
+            // fault, whatever the address; SSE, which the intrinsic is declared with, is part of
+            // x86-64.
+            #[allow(unsafe_code)]
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                    start.wrapping_add(offset),
+                );
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (start, bytes);
+}
 
 /// The copies compiled for AVX2 against the baseline code (the `_body` functions called directly),
 /// on a 600-strip style: the same bits (compared through `Debug`, which prints every float so that

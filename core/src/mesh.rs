@@ -292,7 +292,11 @@ pub fn mesh_strips<'a>(
 /// The meshes of `strips` appended to `mesh`.
 #[inline(always)]
 pub(crate) fn mesh_strips_body(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) {
-    for strip in strips {
+    for (k, strip) in strips.iter().enumerate() {
+        // The strip two ahead (see `crate::cpu::prefetch`).
+        if let Some(&next) = strips.get(k + 2) {
+            crate::cpu::prefetch(next, size_of::<Strip>());
+        }
         mesh_strip_with(strip, template, mesh);
     }
 }

@@ -438,10 +438,17 @@ impl PreparedStyle {
         let (Some(mean), Some(&scale)) = (table.means.get(p), table.scales.get(p)) else {
             return [root; N_SAMPLES];
         };
+        let block_len = table.n_models * WIDTH;
         let block = table
             .offsets
-            .get(p * table.n_models * WIDTH..(p + 1) * table.n_models * WIDTH)
+            .get(p * block_len..(p + 1) * block_len)
             .unwrap_or(&[]);
+        // The per-strip pass blends the strips in table order: ask for the offsets of the strip
+        // two ahead now (see `crate::cpu::prefetch`).
+        crate::cpu::prefetch(
+            block.as_ptr().wrapping_add(2 * block_len),
+            size_of_val(block),
+        );
         // The weighted sum in integers' units, on flat arrays so that it vectorises.
         let mut mix = [0.0f32; WIDTH];
         let mut total = 0.0f32;

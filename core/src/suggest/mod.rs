@@ -415,7 +415,7 @@ impl<'a> Engine<'a> {
         let occupancy = accepted.occupancy.as_ref();
         // Then, strip by strip while its axis is hot: propagate and deform it, test it against the
         // accepted hair, push it out of the head and frame it.
-        let mut strips = Vec::with_capacity(n);
+        let mut strips: Vec<Strip> = Vec::with_capacity(n);
         let mut source = Vec::with_capacity(n);
         let mut inside_head = 0usize;
         let mut removed_by_merge = 0usize;
@@ -508,6 +508,11 @@ impl<'a> Engine<'a> {
             // in place: 2-7 % faster fit + meshes, alternated in one process, than keeping the axis
             // aside and pushing the strip once framed, which copied it twice), and framed with the
             // next seven (see `bishop_frames_x8_into`).
+            // The slot two strips ahead, written soon (see `crate::cpu::prefetch`).
+            crate::cpu::prefetch(
+                strips.as_ptr().wrapping_add(strips.len() + 2),
+                size_of::<Strip>(),
+            );
             strips.resize_with(strips.len() + 1, || {
                 Strip::with_frames(axis, [Frame::UNIT; N_SAMPLES], info.style)
             });
