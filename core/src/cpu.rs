@@ -51,18 +51,23 @@ macro_rules! avx2_copy {
 pub(crate) use avx2_copy;
 
 /// Asks the CPU to bring the `bytes` bytes from `start` into its caches (`PREFETCHT0`, one per
-/// 64-byte line), for a stream the suggestion will read or write a little later that the
-/// hardware prefetchers do not cover: the next strips' blend offsets, the next strips a mesh is
-/// made of, and the output slot a strip is about to be written to. A hint only: it reads and
-/// writes nothing a program can observe and never faults, so any address is sound, a dangling one
-/// included. Elsewhere than on x86-64 it does nothing.
+/// 64-byte line), for data the suggestion will read or write a little later that the hardware
+/// prefetchers do not bring in: the next strips' blend offsets, the next strips a mesh is made
+/// of, the output slot a strip is about to be written to, and the level-set cells of the samples
+/// the collision walk leaves for the near-surface test (see `Head::resolve_axis_collision`). A
+/// hint only: it reads and writes nothing a program can observe and never faults, so any address
+/// is sound, a dangling one included. Elsewhere than on x86-64 it does nothing.
 ///
-/// Measured alternately in one process (`examples/profile_suggest.rs`, 2,000 strips, three rounds
-/// of 200 runs a side, the same digests), session 27: the blend offsets two strips ahead, p50
-/// −4 to −9 %; the mesh's strip two ahead, the mesh stage p50 −10 to −16 %; the output slot two
-/// strips ahead, p50 −5 % without accepted hair. Prefetching the mean shapes or the mesh's
-/// output arrays as well made no difference or was slower (as the collision walk's bound codes
-/// were, session 26).
+/// Measured alternately in one process (`examples/profile_suggest.rs`, 2,000 strips, two or
+/// three rounds of 200 runs a side, the same digests), session 27:
+/// - the blend offsets two strips ahead: p50 −4 to −9 %;
+/// - the mesh's strip two ahead: the mesh stage's p50 −10 to −16 %;
+/// - the output slot two strips ahead: p50 −5 % without accepted hair;
+/// - the three together: p50 −11 to −13 %, with and without accepted hair;
+/// - the level-set cells, on top of them: p50 −4 to −9 % without accepted hair, −3 to −4 % with.
+///
+/// Prefetching the mean shapes or the mesh's output arrays as well made no difference or was
+/// slower, as prefetching the collision walk's bound codes was (session 26).
 #[inline(always)]
 pub(crate) fn prefetch<T>(start: *const T, bytes: usize) {
     #[cfg(target_arch = "x86_64")]

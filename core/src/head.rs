@@ -650,27 +650,57 @@ impl Head {
     /// suggestion collides nearby strips one after another (`PreparedStyle::order`), most reads
     /// hit the cache, and reading on demand is 3–5 % faster in the whole fit and meshes, measured
     /// alternately in one process.)
+    ///
+    /// The samples whose bound does not clear them are resolved after the walk, not as the walk
+    /// meets them: moving one sample changes neither another sample's bound nor the walk's anchor
+    /// (only clear samples become anchors), so the results are the same, and the walk asks for the
+    /// level-set cells each of them will read ([`LevelSet::prefetch_sample`]) while it goes on.
+    /// Session 27, alternated in one process at 2,000 strips: p50 −4 to −9 % without accepted
+    /// hair, −3 to −4 % with; deferring them without the prefetch gains nothing.
     #[inline(always)]
     pub(crate) fn resolve_axis_collision_body(&self, axis: &mut [Vec3], clearance: f32) -> usize {
         let mut inside = 0usize;
         // The last sample known clear, and the square of how far from it others are clear too.
         let mut anchor = Vec3::ZERO;
         let mut clear_radius_squared = -1.0f32;
-        for p in axis.iter_mut().skip(1) {
-            if (*p - anchor).length_squared() <= clear_radius_squared {
+        // Samples left for the near-surface test, in order (resolved when the buffer fills and at
+        // the end).
+        let mut near = [0usize; 32];
+        let mut n_near = 0usize;
+        for i in 1..axis.len() {
+            let p = axis[i];
+            if (p - anchor).length_squared() <= clear_radius_squared {
                 continue;
             }
-            let bound = self.level_set.lower_bound(*p);
+            let bound = self.level_set.lower_bound(p);
             if bound >= clearance {
-                anchor = *p;
+                anchor = p;
                 let slack = bound - clearance;
                 clear_radius_squared = slack * slack;
                 continue;
             }
-            // Moving one sample out of the head changes no other sample's bound.
-            let (q, still_inside) = self.resolve_collision_near(*p, clearance);
-            *p = q;
-            inside += usize::from(still_inside);
+            self.level_set.prefetch_sample(p);
+            near[n_near] = i;
+            n_near += 1;
+            if n_near == near.len() {
+                inside += self.resolve_samples_near(axis, &near, clearance);
+                n_near = 0;
+            }
+        }
+        inside + self.resolve_samples_near(axis, &near[..n_near], clearance)
+    }
+
+    /// [`Head::resolve_collision_near`] of the samples of `axis` at `indices`; how many are still
+    /// inside.
+    #[inline(always)]
+    fn resolve_samples_near(&self, axis: &mut [Vec3], indices: &[usize], clearance: f32) -> usize {
+        let mut inside = 0;
+        for &i in indices {
+            if let Some(p) = axis.get_mut(i) {
+                let (q, still_inside) = self.resolve_collision_near(*p, clearance);
+                *p = q;
+                inside += usize::from(still_inside);
+            }
         }
         inside
     }
@@ -1022,6 +1052,77 @@ mod tests {
             n_inside_before > 200 && n_clear > 500,
             "{n_inside_before} {n_clear}"
         );
+    }
+
+    /// The walk resolves the samples its bounds do not clear after it has gone past them; this is
+    /// the walk that resolves each as it meets it (session 26's), which must give the same bits.
+    fn walk_resolving_in_turn(h: &Head, axis: &mut [Vec3], clearance: f32) -> usize {
+        let mut inside = 0usize;
+        let mut anchor = Vec3::ZERO;
+        let mut clear_radius_squared = -1.0f32;
+        for p in axis.iter_mut().skip(1) {
+            if (*p - anchor).length_squared() <= clear_radius_squared {
+                continue;
+            }
+            let bound = h.level_set.lower_bound(*p);
+            if bound >= clearance {
+                anchor = *p;
+                clear_radius_squared = (bound - clearance) * (bound - clearance);
+                continue;
+            }
+            let (q, still_inside) = h.resolve_collision_near(*p, clearance);
+            *p = q;
+            inside += usize::from(still_inside);
+        }
+        inside
+    }
+
+    #[test]
+    fn deferred_near_surface_tests_give_what_resolving_each_sample_in_turn_gives() {
+        let h = head();
+        let c = h.frame().center;
+        let r = h.frame().radius;
+        let mut rng = SplitMix64::new(27);
+        let mut n_moved = 0usize;
+        // Walks of 30 samples as a strip has, and of 150 in small steps (more than the 32 samples
+        // the walk holds back at a time), from inside the head, across it and beside it.
+        for (walks, len, step_length) in [(200, 30, 0.12), (40, 150, 0.02)] {
+            for _ in 0..walks {
+                let mut p = c + Vec3::new(
+                    rng.range(-0.7, 0.7),
+                    rng.range(-0.5, 0.7),
+                    rng.range(-0.7, 0.7),
+                ) * r;
+                let step = Vec3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 0.3),
+                    rng.range(-1.0, 1.0),
+                )
+                .normalize()
+                    * r
+                    * step_length;
+                let mut axis = vec![Vec3::ZERO; len];
+                for q in &mut axis {
+                    *q = p;
+                    p += step;
+                }
+                let before = axis;
+                let mut expected = before.clone();
+                let inside_expected = walk_resolving_in_turn(h, &mut expected, 0.01);
+                for copy in [false, true] {
+                    let mut got = before.clone();
+                    let inside = if copy {
+                        h.resolve_axis_collision(&mut got, 0.01)
+                    } else {
+                        h.resolve_axis_collision_body(&mut got, 0.01)
+                    };
+                    assert_eq!(inside, inside_expected);
+                    assert_eq!(format!("{got:?}"), format!("{expected:?}"));
+                }
+                n_moved += expected.iter().zip(&before).filter(|(a, b)| a != b).count();
+            }
+        }
+        assert!(n_moved > 1000, "the walks move samples: {n_moved}");
     }
 
     #[test]

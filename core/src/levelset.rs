@@ -607,6 +607,22 @@ impl LevelSet {
         (d - p.distance(node)).max(out.length())
     }
 
+    /// Asks the CPU to bring in the cache lines the trilinear sample at `p` reads (the four rows of
+    /// two nodes each of its cell in the distance field; see `crate::cpu::prefetch`), for a
+    /// sample that will be sampled a little later. Reads nothing itself.
+    #[inline(always)]
+    pub fn prefetch_sample(&self, p: Vec3) {
+        let local = (p.clamp(self.origin, self.upper) - self.origin) * self.inv_cell;
+        // As `sample_with` finds the cell.
+        let [i, j, k] = [0, 1, 2].map(|a| (local[a] as u32 as usize).min(self.dims[a] - 2));
+        let nx = self.dims[0];
+        let nxy = nx * self.dims[1];
+        let first = self.distance.as_ptr().wrapping_add(i + nx * j + nxy * k);
+        for offset in [0, nx, nxy, nx + nxy] {
+            crate::cpu::prefetch(first.wrapping_add(offset), 2 * size_of::<f32>());
+        }
+    }
+
     /// Whether the cell holding `p` is thin (see the field); points outside the grid are not.
     #[inline]
     pub fn is_thin(&self, p: Vec3) -> bool {
