@@ -1000,32 +1000,13 @@ mod tests {
     #[test]
     fn axis_collision_clears_every_sample_and_leaves_clear_ones_alone() {
         let h = head();
-        let c = h.frame().center;
-        let r = h.frame().radius;
         let mut rng = SplitMix64::new(21);
         let clearance = 0.01;
         let (mut n_inside_before, mut n_clear) = (0usize, 0usize);
         for _ in 0..100 {
             // Random walks from inside the cranium out past the head, through it and beside it.
-            let mut p = c + Vec3::new(
-                rng.range(-0.6, 0.6),
-                rng.range(-0.4, 0.6),
-                rng.range(-0.6, 0.6),
-            ) * r;
-            let step = Vec3::new(
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 0.3),
-                rng.range(-1.0, 1.0),
-            )
-            .normalize()
-                * r
-                * 0.12;
-            let mut axis = [Vec3::ZERO; 30];
-            for q in &mut axis {
-                *q = p;
-                p += step;
-            }
-            let before = axis;
+            let mut axis = random_walk(&mut rng, 30, 0.12);
+            let before = axis.clone();
             let inside = h.resolve_axis_collision(&mut axis, clearance);
             assert_eq!(inside, 0);
             for (k, (a, b)) in axis.iter().zip(&before).enumerate().skip(1) {
@@ -1054,6 +1035,26 @@ mod tests {
         );
     }
 
+    /// `len` samples `step_length` head radii apart in a straight line, from a random point in the
+    /// head's box: from inside the cranium out past the head, through it, or beside it.
+    fn random_walk(rng: &mut SplitMix64, len: usize, step_length: f32) -> Vec<Vec3> {
+        let (c, r) = (head().frame().center, head().frame().radius);
+        let start = c + Vec3::new(
+            rng.range(-0.6, 0.6),
+            rng.range(-0.4, 0.6),
+            rng.range(-0.6, 0.6),
+        ) * r;
+        let step = Vec3::new(
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 0.3),
+            rng.range(-1.0, 1.0),
+        )
+        .normalize()
+            * r
+            * step_length;
+        (0..len).map(|i| start + step * i as f32).collect()
+    }
+
     /// The walk resolves the samples its bounds do not clear after it has gone past them; this is
     /// the walk that resolves each as it meets it (session 26's), which must give the same bits.
     fn walk_resolving_in_turn(h: &Head, axis: &mut [Vec3], clearance: f32) -> usize {
@@ -1080,33 +1081,13 @@ mod tests {
     #[test]
     fn deferred_near_surface_tests_give_what_resolving_each_sample_in_turn_gives() {
         let h = head();
-        let c = h.frame().center;
-        let r = h.frame().radius;
         let mut rng = SplitMix64::new(27);
         let mut n_moved = 0usize;
         // Walks of 30 samples as a strip has, and of 150 in small steps (more than the 32 samples
         // the walk holds back at a time), from inside the head, across it and beside it.
         for (walks, len, step_length) in [(200, 30, 0.12), (40, 150, 0.02)] {
             for _ in 0..walks {
-                let mut p = c + Vec3::new(
-                    rng.range(-0.7, 0.7),
-                    rng.range(-0.5, 0.7),
-                    rng.range(-0.7, 0.7),
-                ) * r;
-                let step = Vec3::new(
-                    rng.range(-1.0, 1.0),
-                    rng.range(-1.0, 0.3),
-                    rng.range(-1.0, 1.0),
-                )
-                .normalize()
-                    * r
-                    * step_length;
-                let mut axis = vec![Vec3::ZERO; len];
-                for q in &mut axis {
-                    *q = p;
-                    p += step;
-                }
-                let before = axis;
+                let before = random_walk(&mut rng, len, step_length);
                 let mut expected = before.clone();
                 let inside_expected = walk_resolving_in_turn(h, &mut expected, 0.01);
                 for copy in [false, true] {
