@@ -37,13 +37,38 @@ pub struct LevelSet {
     /// Per node, two things in one byte, both read by the collision pass over thousands of strips
     /// (a quarter of the bytes of `distance`, so that it stays in the processor's cache, and one
     /// array instead of two: the sample that reads a node's bound reads the thin flag of its cell
-    /// a moment later, mostly from the same cache line). The low seven bits: the node's distance
+    /// a moment later, mostly from the same cache line). Stored in bricks of 4 × 4 × 4 nodes, a
+    /// cache line each (see [`brick_index`]). The low seven bits: the node's distance
     /// floored to a multiple of [`BOUND_STEP`] cells, in those units (0 for distances at or below
     /// zero, saturated at [`BOUND_CODE_MAX`]): what [`LevelSet::lower_bound`] reads. The high bit
     /// ([`THIN`]), for the cell whose lowest node this is: whether the nearest triangles of its
     /// corners face in clearly different directions (a thin part such as an ear, or a sharp fold),
     /// where trilinear interpolation of distances is unreliable.
     bound_code: Vec<u8>,
+}
+
+/// Where node `(i, j, k)` of a grid of `dims` nodes keeps its [`LevelSet::bound_code`]: in
+/// bricks of 4 × 4 × 4 nodes, one 64-byte cache line each, x fastest within a brick and between
+/// bricks. A strip's consecutive samples lie one to a few cells apart in every direction, and
+/// the collision pass walks nearby strips one after another, so a brick serves many of the
+/// bounds it reads, where a line of the plain layout held one row of 64 nodes along x. Session
+/// 27, alternated in one process at 2,000 strips (`examples/profile_suggest.rs`, three rounds of
+/// 200 runs a side, the same digests): p50 −5 to −6 % without accepted hair, −6 to −7 % with; the
+/// walk had spent half its time waiting on these reads.
+#[inline(always)]
+fn brick_index(dims: [usize; 3], i: usize, j: usize, k: usize) -> usize {
+    let bricks_x = dims[0].div_ceil(4);
+    let bricks_y = dims[1].div_ceil(4);
+    let brick = (i >> 2) + bricks_x * ((j >> 2) + bricks_y * (k >> 2));
+    (brick << 6) | (i & 3) | ((j & 3) << 2) | ((k & 3) << 4)
+}
+
+/// The nodes of a grid of `dims` in the plain layout's order (x fastest, then y, then z), with
+/// their place in the bricked one ([`brick_index`]).
+fn bricked_nodes(dims: [usize; 3]) -> impl Iterator<Item = usize> {
+    (0..dims[2]).flat_map(move |k| {
+        (0..dims[1]).flat_map(move |j| (0..dims[0]).map(move |i| brick_index(dims, i, j, k)))
+    })
 }
 
 /// The thin flag of a [`LevelSet::bound_code`].
@@ -84,6 +109,20 @@ fn bound_codes(distance: &[f32], thin: &[bool], cell: f32) -> Vec<u8> {
             code.min(BOUND_CODE_MAX) | if thin { THIN } else { 0 }
         })
         .collect()
+}
+
+/// [`bound_codes`] of a grid of `dims` nodes (the plain layout), laid out in bricks (see
+/// [`brick_index`]); the nodes of the last bricks beyond the grid are never read and hold 0.
+fn bricked_bound_codes(dims: [usize; 3], distance: &[f32], thin: &[bool], cell: f32) -> Vec<u8> {
+    let n = dims[0].div_ceil(4) * dims[1].div_ceil(4) * dims[2].div_ceil(4) * 64;
+    let mut out = vec![0u8; n];
+    for (code, at) in bound_codes(distance, thin, cell)
+        .into_iter()
+        .zip(bricked_nodes(dims))
+    {
+        out[at] = code;
+    }
+    out
 }
 
 const UNSET: u32 = u32::MAX;
@@ -282,7 +321,7 @@ impl LevelSet {
             origin,
             cell,
             dims,
-            bound_code: bound_codes(&distance, &thin, cell),
+            bound_code: bricked_bound_codes(dims, &distance, &thin, cell),
             distance,
             direction,
             nearest_triangle: from,
@@ -357,11 +396,7 @@ impl LevelSet {
                 out.extend_from_slice(&t.to_le_bytes());
             }
         }
-        out.extend(
-            self.bound_code
-                .iter()
-                .map(|&code| u8::from(code & THIN != 0)),
-        );
+        out.extend(bricked_nodes(self.dims).map(|at| u8::from(self.bound_code[at] & THIN != 0)));
         out
     }
 
@@ -434,7 +469,7 @@ impl LevelSet {
             origin,
             cell,
             dims,
-            bound_code: bound_codes(&distance, &thin, cell),
+            bound_code: bricked_bound_codes(dims, &distance, &thin, cell),
             distance,
             direction,
             nearest_triangle,
@@ -465,8 +500,9 @@ impl LevelSet {
 
     /// Bytes held by the grid.
     pub fn memory_bytes(&self) -> usize {
-        // distance, direction, nearest triangle, bound code and thin flag
-        self.distance.len() * (4 + 12 + 4 + 1)
+        // distance, direction and nearest triangle per node; the bricked bound codes and thin
+        // flags
+        self.distance.len() * (4 + 12 + 4) + self.bound_code.len()
     }
 
     /// The distinct nearest triangles of the eight nodes around `p` (sorted), or `None` outside the
@@ -598,7 +634,7 @@ impl LevelSet {
         let i = (local.x as u32 as usize).min(self.dims[0] - 1);
         let j = (local.y as u32 as usize).min(self.dims[1] - 1);
         let k = (local.z as u32 as usize).min(self.dims[2] - 1);
-        let code = self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)] & BOUND_CODE_MAX;
+        let code = self.bound_code[brick_index(self.dims, i, j, k)] & BOUND_CODE_MAX;
         let d = f32::from(code) * bound_unit(self.cell);
         // The node where `build` measured it.
         let node = self.origin + Vec3::new(i as f32, j as f32, k as f32) * self.cell;
@@ -638,7 +674,7 @@ impl LevelSet {
         if i + 1 >= self.dims[0] || j + 1 >= self.dims[1] || k + 1 >= self.dims[2] {
             return false;
         }
-        self.bound_code[i + self.dims[0] * (j + self.dims[1] * k)] & THIN != 0
+        self.bound_code[brick_index(self.dims, i, j, k)] & THIN != 0
     }
 
     /// Signed distance at `p` (trilinear), negative inside.
