@@ -656,7 +656,9 @@ impl Head {
     /// (only clear samples become anchors), so the results are the same, and the walk asks for the
     /// level-set cells each of them will read ([`LevelSet::prefetch_sample`]) while it goes on.
     /// Session 27, alternated in one process at 2,000 strips: p50 −4 to −9 % without accepted
-    /// hair, −3 to −4 % with; deferring them without the prefetch gains nothing.
+    /// hair, −3 to −4 % with; deferring them without the prefetch gains nothing. The walk alone,
+    /// over 2,000 axes whose cells stay in cache (the criterion row `collision`), is 1–2 % slower
+    /// for it: the prefetches' address arithmetic with nothing to hide.
     #[inline(always)]
     pub(crate) fn resolve_axis_collision_body(&self, axis: &mut [Vec3], clearance: f32) -> usize {
         let mut inside = 0usize;

@@ -53,8 +53,9 @@ pub struct LevelSet {
 /// the collision pass walks nearby strips one after another, so a brick serves many of the
 /// bounds it reads, where a line of the plain layout held one row of 64 nodes along x. Session
 /// 27, alternated in one process at 2,000 strips (`examples/profile_suggest.rs`, three rounds of
-/// 200 runs a side, the same digests): p50 −5 to −6 % without accepted hair, −6 to −7 % with; the
-/// walk had spent half its time waiting on these reads.
+/// 200 runs a side, the same digests): p50 −5 to −6 % without accepted hair, −6 to −7 % with (the
+/// walk had spent half its time waiting on these reads); the walk alone over 2,000 axes, −2 to
+/// −6 %.
 #[inline(always)]
 fn brick_index(dims: [usize; 3], i: usize, j: usize, k: usize) -> usize {
     let bricks_x = dims[0].div_ceil(4);
