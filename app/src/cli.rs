@@ -259,6 +259,11 @@ pub fn run(args: impl IntoIterator<Item = impl Into<OsString> + Clone>) -> Resul
                 if !(1..=20_000).contains(&strips) || !(1..=64).contains(&guides) {
                     anyhow::bail!("--strips must be 1..=20000 and --guides 1..=64");
                 }
+                // Checked before the database loads: a run count of 0 used to time one run and
+                // report it as n = 1.
+                if !(1..=100_000).contains(&runs) {
+                    anyhow::bail!("--runs must be 1..=100000 (got {runs}); 200 or more for a p99");
+                }
                 let world = World::load(DEFAULT_SEED)?;
                 let chosen = crate::models_cmd::classifier_named(&classifier)?;
                 let bench = crate::suggest::BenchSpec {

@@ -421,6 +421,15 @@ fn bench_suggest_reports_percentiles() {
     assert_eq!(none["removed_by_merge"], 0);
     assert_eq!(none["n_suggested"], 250);
     assert_eq!(none["classifier"], "baseline-nearest-strip");
+    // No runs is an error naming the flag, not a report of one run.
+    let zero = hairbrush(&["bench", "suggest", "--runs", "0", "--json"]);
+    assert!(!zero.status.success());
+    assert!(
+        String::from_utf8_lossy(&zero.stderr).contains("--runs"),
+        "{}",
+        String::from_utf8_lossy(&zero.stderr)
+    );
+    assert!(zero.stdout.is_empty());
 }
 
 #[test]
