@@ -546,6 +546,22 @@ impl LevelSet {
 
     /// [`LevelSet::sample`]; without `GRADIENT` only the value (the same bits) is computed and the
     /// gradient returned is zero.
+    /// The cell a trilinear sample at `clamped` (a point of the grid) reads: `clamped` in cells
+    /// from the origin, the cell's lowest node and that node's index in `distance`.
+    #[inline(always)]
+    fn cell_of(&self, clamped: Vec3) -> (Vec3, [usize; 3], usize) {
+        let local = (clamped - self.origin) * self.inv_cell;
+        // `local` is non-negative after clamping, so truncation is the floor (and much cheaper than
+        // libm's floorf).
+        let i0 = [
+            (local.x as u32 as usize).min(self.dims[0] - 2),
+            (local.y as u32 as usize).min(self.dims[1] - 2),
+            (local.z as u32 as usize).min(self.dims[2] - 2),
+        ];
+        let base = i0[0] + self.dims[0] * (i0[1] + self.dims[1] * i0[2]);
+        (local, i0, base)
+    }
+
     #[inline(always)]
     fn sample_with<const GRADIENT: bool>(&self, p: Vec3) -> (f32, Vec3) {
         let clamped = p.clamp(self.origin, self.upper);
@@ -556,14 +572,7 @@ impl LevelSet {
         if below {
             out.y = 0.0;
         }
-        let local = (clamped - self.origin) * self.inv_cell;
-        // `local` is non-negative after clamping, so truncation is the floor (and much cheaper than
-        // libm's floorf).
-        let i0 = [
-            (local.x as u32 as usize).min(self.dims[0] - 2),
-            (local.y as u32 as usize).min(self.dims[1] - 2),
-            (local.z as u32 as usize).min(self.dims[2] - 2),
-        ];
+        let (local, i0, base) = self.cell_of(clamped);
         let f = Vec3::new(
             local.x - i0[0] as f32,
             local.y - i0[1] as f32,
@@ -571,7 +580,6 @@ impl LevelSet {
         );
         let nx = self.dims[0];
         let nxy = self.dims[0] * self.dims[1];
-        let base = i0[0] + nx * i0[1] + nxy * i0[2];
         let c = |di: usize, dj: usize, dk: usize| self.distance[base + di + nx * dj + nxy * dk];
         let (c000, c100, c010, c110) = (c(0, 0, 0), c(1, 0, 0), c(0, 1, 0), c(1, 1, 0));
         let (c001, c101, c011, c111) = (c(0, 0, 1), c(1, 0, 1), c(0, 1, 1), c(1, 1, 1));
@@ -649,12 +657,10 @@ impl LevelSet {
     /// sample that will be sampled a little later. Reads nothing itself.
     #[inline(always)]
     pub fn prefetch_sample(&self, p: Vec3) {
-        let local = (p.clamp(self.origin, self.upper) - self.origin) * self.inv_cell;
-        // As `sample_with` finds the cell.
-        let [i, j, k] = [0, 1, 2].map(|a| (local[a] as u32 as usize).min(self.dims[a] - 2));
+        let (_, _, base) = self.cell_of(p.clamp(self.origin, self.upper));
         let nx = self.dims[0];
         let nxy = nx * self.dims[1];
-        let first = self.distance.as_ptr().wrapping_add(i + nx * j + nxy * k);
+        let first = self.distance.as_ptr().wrapping_add(base);
         for offset in [0, nx, nxy, nx + nxy] {
             crate::cpu::prefetch(first.wrapping_add(offset), 2 * size_of::<f32>());
         }
