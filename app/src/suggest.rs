@@ -62,6 +62,8 @@ pub fn run_suggest(
         "n_guides": strips.len(),
         "removed_by_merge": suggestion.removed_by_merge,
         "classifier": suggestion.classifier,
+        // Which engine arithmetic made it (what an accept records; see `ENGINE_VERSION`).
+        "engine_version": hairbrush_core::suggest::ENGINE_VERSION,
         "mesh_hash": mesh.digest_hex(),
         // How each guide was fitted: the strip of the style it matched, that strip's closest
         // model and d_SM to it, and the fitted scales (t of the displacements, s of the mean

@@ -284,6 +284,10 @@ fn suggest_prints_the_documented_json_and_writes_valid_meshes() {
     );
     assert!(report["n_strips"].as_u64() > Some(100));
     assert_eq!(report["inside_head"], 0);
+    assert_eq!(
+        report["engine_version"],
+        hairbrush_core::suggest::ENGINE_VERSION
+    );
     // One fit per matched strip (six guides from one style may share a few), t and s in their
     // ranges.
     let fits = report["key_fits"].as_array().expect("key_fits");

@@ -83,7 +83,10 @@ pub enum CoreError {
     #[error("decode error: {0}")]
     Decode(String),
     /// An op written by a newer (or unknown) schema.
-    #[error("unknown op schema version {found}; this build reads version {supported}")]
+    #[error(
+        "unknown op schema version {found}; this build reads versions {oldest} to {supported}",
+        oldest = crate::session::OLDEST_SCHEMA_VERSION
+    )]
     Schema {
         /// The version found.
         found: u32,

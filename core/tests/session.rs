@@ -9,7 +9,7 @@ use hairbrush_core::session::{
     ActorId, FoldContext, Folder, Op, OpBody, OpMaker, ReplayMode, SCHEMA_VERSION, StripId,
     StrokeRole,
 };
-use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+use hairbrush_core::suggest::{ENGINE_VERSION, Engine, NearestStripBaseline, SuggestConfig};
 use hairbrush_core::{CoreError, db::Database};
 use std::sync::OnceLock;
 
@@ -221,6 +221,37 @@ fn accepted_geometry_that_differs_is_an_error_naming_the_op() {
     }
     let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("old database");
     assert!(err.to_string().contains("--trust-log"), "{err}");
+    // Another engine version: recompute refuses before recomputing, and says how to open it.
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.database = engine().1.clone();
+        assert_eq!(a.engine, Some(ENGINE_VERSION), "accepts record the engine");
+        a.engine = Some(ENGINE_VERSION + 1);
+    }
+    let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("another engine");
+    let text = err.to_string();
+    assert!(
+        text.contains(&format!("engine version {}", ENGINE_VERSION + 1))
+            && text.contains("--trust-log"),
+        "{text}"
+    );
+    assert!(Folder::fold(ctx(ReplayMode::TrustLog), &ops).is_ok());
+    // An accept without an engine version (schema 1) is recomputed; when it differs, the error
+    // names the likely cause.
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.engine = None;
+    }
+    let unversioned: Vec<Op> = ops[..=k].to_vec();
+    assert!(Folder::fold(ctx(ReplayMode::Recompute), &unversioned).is_ok());
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] += 40;
+        a.geometry_hash = a.geometry.digest_hex();
+    }
+    let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("unversioned, differs");
+    assert!(
+        err.to_string()
+            .contains("predates recorded engine versions"),
+        "{err}"
+    );
     // The failing fold kept the prefix before the op.
     let mut partial = Folder::new(ctx(ReplayMode::Recompute));
     assert!(partial.update(&ops).is_err());

@@ -32,7 +32,7 @@ use automerge::transaction::CommitOptions;
 use automerge::transaction::Transactable;
 use automerge::{AutoCommit, ObjId, ObjType, PatchAction, ROOT, ReadDoc, ScalarValue, Value};
 use hairbrush_core::CoreError;
-use hairbrush_core::session::{ActorId, Op, SCHEMA_VERSION};
+use hairbrush_core::session::{ActorId, OLDEST_SCHEMA_VERSION, Op, SCHEMA_VERSION};
 use order::{Actors, Elem};
 use thiserror::Error;
 
@@ -319,7 +319,10 @@ impl SessionDoc {
     fn from_doc(mut doc: AutoCommit) -> Result<Self> {
         match doc.get(ROOT, "schema")? {
             Some((Value::Scalar(s), _)) => match s.as_ref() {
-                ScalarValue::Uint(v) if *v == u64::from(SCHEMA_VERSION) => {}
+                // Documents made by older builds (their ops decode too, see `Op::decode`).
+                ScalarValue::Uint(v)
+                    if (u64::from(OLDEST_SCHEMA_VERSION)..=u64::from(SCHEMA_VERSION))
+                        .contains(v) => {}
                 ScalarValue::Uint(v) => {
                     return Err(SyncError::Op {
                         index: 0,

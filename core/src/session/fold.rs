@@ -21,7 +21,7 @@ use crate::brush::{deform_strip, propagation_weight, stroke_strips};
 use crate::error::{CoreError, Result};
 use crate::mesh::{Mesh, mesh_strips};
 use crate::strip::Strip;
-use crate::suggest::Engine;
+use crate::suggest::{ENGINE_VERSION, Engine};
 use glam::Vec3;
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -542,17 +542,36 @@ impl<'a> Folder<'a> {
                         ),
                     ));
                 }
+                if let Some(engine) = accept.engine
+                    && engine != ENGINE_VERSION
+                {
+                    return Err(op_error(
+                        &self.ops[i],
+                        format!(
+                            "was accepted with suggestion engine version {engine}, this build has \
+                             {ENGINE_VERSION}: replay with --trust-log to use the stored geometry"
+                        ),
+                    ));
+                }
                 let guides = self.accept_guides(i, accept)?;
                 self.stats.recomputed_accepts += 1;
                 let recomputed = recompute_accept(self.ctx.engine, &guides, accept)
                     .map_err(|e| op_error(&self.ops[i], e.to_string()))?;
                 let hash = recomputed.digest_hex();
                 if hash != accept.geometry_hash {
+                    // An accept of schema 1 did not record its engine: an older engine is the
+                    // likely cause, and the stored geometry is still there.
+                    let unversioned = if accept.engine.is_none() {
+                        "; the accept predates recorded engine versions, so it may come from an \
+                         older engine: --trust-log uses the stored geometry"
+                    } else {
+                        ""
+                    };
                     return Err(op_error(
                         &self.ops[i],
                         format!(
                             "the recomputed suggestion (style {}, {} strips) hashes to {}, the accepted \
-                             geometry to {}: replay differs from what was accepted",
+                             geometry to {}: replay differs from what was accepted{unversioned}",
                             accept.style,
                             accept.strips.len(),
                             short(&hash),

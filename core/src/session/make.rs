@@ -153,6 +153,7 @@ pub fn accept(
         style: suggestion.style_id,
         database: ctx.database.to_string(),
         classifier: suggestion.classifier,
+        engine: Some(crate::suggest::ENGINE_VERSION),
         strips,
         geometry_hash: geometry.digest_hex(),
         geometry,

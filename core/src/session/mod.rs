@@ -15,5 +15,7 @@ pub mod script;
 
 pub use fold::{FoldContext, Folder, ReplayMode, Scene};
 pub use make::{OpMaker, Selection};
-pub use op::{ActorId, Op, OpBody, OpId, SCHEMA_VERSION, StripId, StrokeRole};
+pub use op::{
+    ActorId, OLDEST_SCHEMA_VERSION, Op, OpBody, OpId, SCHEMA_VERSION, StripId, StrokeRole,
+};
 pub use script::{Action, Script, Step};

@@ -4,7 +4,8 @@
 //! replay timelines only, never for logic), and a body. Floats are stored as their f32 bits
 //! (postcard writes them little-endian), so the log is the truth, byte for byte. An encoded op starts
 //! with the schema version as a varint, so a newer log is refused with a clear error instead of being
-//! misread.
+//! misread. Version 2 added the engine version to an accept ([`Accept::engine`]); ops of version 1
+//! still decode (with no engine version), so older logs open and replay.
 
 use super::geometry::QuantisedStrips;
 use crate::brush::Stroke;
@@ -13,8 +14,12 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// Version of the op encoding this build writes and reads.
-pub const SCHEMA_VERSION: u32 = 1;
+/// Version of the op encoding this build writes; it reads this one and every one back to
+/// [`OLDEST_SCHEMA_VERSION`].
+pub const SCHEMA_VERSION: u32 = 2;
+
+/// The oldest op encoding this build still reads.
+pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 
 /// Largest encoded op accepted (a giant accept of many thousand strips stays well under it).
 pub const MAX_OP_BYTES: usize = 16 << 20;
@@ -126,6 +131,9 @@ pub struct Accept {
     pub database: String,
     /// Name of the classifier that ranked the styles (the network's weights hash).
     pub classifier: String,
+    /// Version of the suggestion engine that computed the geometry
+    /// ([`crate::suggest::ENGINE_VERSION`]); `None` in ops of schema 1, which did not record it.
+    pub engine: Option<u32>,
     /// Strip indices in the style that were accepted, ascending.
     pub strips: Vec<u32>,
     /// SHA-256 (hex) of the quantised geometry's canonical bytes.
@@ -252,14 +260,21 @@ impl Op {
         }
         let (version, rest): (u32, &[u8]) = postcard::take_from_bytes(bytes)
             .map_err(|e| CoreError::Decode(format!("op without a schema version: {e}")))?;
-        if version != SCHEMA_VERSION {
-            return Err(CoreError::Schema {
-                found: version,
-                supported: SCHEMA_VERSION,
-            });
-        }
-        let (op, rest): (Op, &[u8]) = postcard::take_from_bytes(rest)
-            .map_err(|e| CoreError::Decode(format!("malformed op: {e}")))?;
+        let malformed = |e: postcard::Error| CoreError::Decode(format!("malformed op: {e}"));
+        let (op, rest): (Op, &[u8]) = match version {
+            SCHEMA_VERSION => postcard::take_from_bytes(rest).map_err(malformed)?,
+            1 => {
+                let (op, rest): (v1::Op, &[u8]) =
+                    postcard::take_from_bytes(rest).map_err(malformed)?;
+                (op.into(), rest)
+            }
+            found => {
+                return Err(CoreError::Schema {
+                    found,
+                    supported: SCHEMA_VERSION,
+                });
+            }
+        };
         if !rest.is_empty() {
             return Err(CoreError::Decode(format!(
                 "{} trailing bytes after op {}",
@@ -324,6 +339,204 @@ impl Op {
     }
 }
 
+/// The ops of schema version 1, read into this version's types: the same encoding but for an
+/// accept, which had no engine version.
+mod v1 {
+    use super::{OpId, QuantisedStrips, StripId, Stroke, StrokeRole, Vec3};
+    use serde::Deserialize;
+
+    #[derive(Deserialize)]
+    pub(super) struct Op {
+        id: OpId,
+        author: String,
+        time_ms: u64,
+        body: OpBody,
+    }
+
+    #[derive(Deserialize)]
+    struct Accept {
+        guides: Vec<OpId>,
+        style: String,
+        database: String,
+        classifier: String,
+        strips: Vec<u32>,
+        geometry_hash: String,
+        geometry: QuantisedStrips,
+    }
+
+    /// Variant for variant [`super::OpBody`] as it was (postcard numbers the variants in order).
+    #[derive(Deserialize)]
+    enum OpBody {
+        Stroke {
+            role: StrokeRole,
+            stroke: Stroke,
+        },
+        Accept(Accept),
+        Delete {
+            strips: Vec<StripId>,
+        },
+        Deform {
+            strips: Vec<StripId>,
+            offset: Vec3,
+            propagate: bool,
+        },
+        SetHead {
+            head: String,
+        },
+        SetModel {
+            database: String,
+            classifier: String,
+        },
+        Undo {
+            target: OpId,
+        },
+        Redo {
+            target: OpId,
+        },
+    }
+
+    impl From<Op> for super::Op {
+        fn from(op: Op) -> Self {
+            use super::OpBody as Now;
+            let body = match op.body {
+                OpBody::Stroke { role, stroke } => Now::Stroke { role, stroke },
+                OpBody::Accept(a) => Now::Accept(super::Accept {
+                    guides: a.guides,
+                    style: a.style,
+                    database: a.database,
+                    classifier: a.classifier,
+                    engine: None,
+                    strips: a.strips,
+                    geometry_hash: a.geometry_hash,
+                    geometry: a.geometry,
+                }),
+                OpBody::Delete { strips } => Now::Delete { strips },
+                OpBody::Deform {
+                    strips,
+                    offset,
+                    propagate,
+                } => Now::Deform {
+                    strips,
+                    offset,
+                    propagate,
+                },
+                OpBody::SetHead { head } => Now::SetHead { head },
+                OpBody::SetModel {
+                    database,
+                    classifier,
+                } => Now::SetModel {
+                    database,
+                    classifier,
+                },
+                OpBody::Undo { target } => Now::Undo { target },
+                OpBody::Redo { target } => Now::Redo { target },
+            };
+            Self {
+                id: op.id,
+                author: op.author,
+                time_ms: op.time_ms,
+                body,
+            }
+        }
+    }
+}
+
 fn encode_error(e: postcard::Error) -> CoreError {
     CoreError::Decode(format!("op could not be encoded: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::strip::{Strip, StripStyle};
+
+    /// An accept as schema 1 wrote it: the same fields but the engine version.
+    #[derive(Serialize)]
+    struct AcceptV1<'a> {
+        guides: &'a [OpId],
+        style: &'a str,
+        database: &'a str,
+        classifier: &'a str,
+        strips: &'a [u32],
+        geometry_hash: &'a str,
+        geometry: &'a QuantisedStrips,
+    }
+
+    /// Schema 1's op bodies up to the accept (postcard numbers the variants in order).
+    #[derive(Serialize)]
+    enum BodyV1<'a> {
+        _Stroke,
+        Accept(AcceptV1<'a>),
+    }
+
+    #[derive(Serialize)]
+    struct OpV1<'a> {
+        id: OpId,
+        author: &'a str,
+        time_ms: u64,
+        body: BodyV1<'a>,
+    }
+
+    fn accept_op(engine: Option<u32>) -> Op {
+        let points: Vec<Vec3> = (0..40)
+            .map(|i| Vec3::new(0.01 * i as f32, 1.0 - 0.02 * i as f32, 0.3))
+            .collect();
+        let strip = Strip::from_polyline(&points, StripStyle::default(), Vec3::Z).expect("strip");
+        let geometry = QuantisedStrips::of_strips([&strip], 1.0);
+        let actor = ActorId::for_name("ana");
+        Op {
+            id: OpId { actor, seq: 2 },
+            author: "ana".into(),
+            time_ms: 77,
+            body: OpBody::Accept(Accept {
+                guides: vec![OpId { actor, seq: 1 }],
+                style: "scalp-medium-left".into(),
+                database: "ab".repeat(32),
+                classifier: "pairnet".into(),
+                engine,
+                strips: vec![5],
+                geometry_hash: geometry.digest_hex(),
+                geometry,
+            }),
+        }
+    }
+
+    #[test]
+    fn accepts_of_schema_1_decode_without_an_engine_version() {
+        let op = accept_op(None);
+        let OpBody::Accept(a) = &op.body else {
+            unreachable!("an accept")
+        };
+        let mut bytes = postcard::to_stdvec(&1u32).expect("version");
+        bytes.extend(
+            postcard::to_stdvec(&OpV1 {
+                id: op.id,
+                author: &op.author,
+                time_ms: op.time_ms,
+                body: BodyV1::Accept(AcceptV1 {
+                    guides: &a.guides,
+                    style: &a.style,
+                    database: &a.database,
+                    classifier: &a.classifier,
+                    strips: &a.strips,
+                    geometry_hash: &a.geometry_hash,
+                    geometry: &a.geometry,
+                }),
+            })
+            .expect("encodes"),
+        );
+        assert_eq!(Op::decode(&bytes).expect("a schema-1 accept decodes"), op);
+        // This build writes schema 2, with the engine version, and reads it back.
+        let current = accept_op(Some(crate::suggest::ENGINE_VERSION));
+        let encoded = current.encode().expect("encodes");
+        assert_eq!(encoded[0], SCHEMA_VERSION as u8);
+        assert_eq!(Op::decode(&encoded).expect("decodes"), current);
+        // Schema-1 bytes labelled 2 (the engine version missing) are malformed, not misread.
+        let mut mislabelled = bytes.clone();
+        mislabelled[0] = 2;
+        assert!(matches!(
+            Op::decode(&mislabelled),
+            Err(CoreError::Decode(_))
+        ));
+    }
 }

@@ -30,6 +30,14 @@ pub use fit::{Coefficients, FitConfig};
 use glam::Vec3;
 pub use index::DbIndex;
 
+/// Version of the suggestion engine's arithmetic, recorded in every accept
+/// ([`crate::session::op::Accept::engine`]). Raise it with any change that alters a suggestion's
+/// output (a strip's bits) for the same head, database, classifier and guides — a new iteration
+/// count, a tighter collision bound, a different summation order — so that replaying a log
+/// accepted with another engine says so, instead of only reporting that the recomputed geometry
+/// differs. Changes that keep every bit (the prefetches and bricks of session 27, say) keep it.
+pub const ENGINE_VERSION: u32 = 1;
+
 /// Frames the last [`FRAME_LANES`] strips of `strips` together, in place (their axes are set, their
 /// frames not yet); `positions` are theirs in `infos` (the prepared style's strips in processing
 /// order). The same frames as [`Strip::from_axis`] of each.
