@@ -129,7 +129,9 @@ pub struct BenchSpec {
 }
 
 /// `bench suggest`: the whole suggestion (classification over the database, matching, fitting,
-/// propagation, deformation, merging, collision, meshes) for a style of `n_strips` strips.
+/// propagation, deformation, merging, collision, meshes) for a style of `n_strips` strips. The
+/// meshes are timed as [`Engine::strip_mesh`] makes them (the topology shared between
+/// suggestions); `stages_p50_us.full_mesh` times them written out in full.
 pub fn run_bench(
     head: &Head,
     db: &Database,
@@ -177,7 +179,8 @@ pub fn run_bench(
     for _ in 0..runs.max(1) {
         let t0 = Instant::now();
         let s = engine.suggest_over(&guides, &accepted_hair, classifier, Some(&id))?;
-        let mesh = s.mesh(engine.config.n_cross)?;
+        // The meshes as a preview takes them: the vertices made, the topology shared.
+        let mesh = engine.strip_mesh(&s)?;
         times.push(t0.elapsed().as_secs_f64() * 1e6);
         if hash.is_empty() {
             hash = mesh.digest_hex();
@@ -212,7 +215,10 @@ pub fn run_bench(
         Ok(())
     })?;
     let fitted = engine.fit_style_over(slot, &guides, &accepted_hair)?;
-    let mesh_us = median(&mut || {
+    let mesh_us = median(&mut || engine.strip_mesh(&fitted).map(|_| ()).map_err(Into::into))?;
+    // The same meshes with their texture coordinates and triangles written out for every strip
+    // (what `Suggestion::mesh` makes for export), for comparison.
+    let full_mesh_us = median(&mut || {
         fitted
             .mesh(engine.config.n_cross)
             .map(|_| ())
@@ -226,7 +232,7 @@ pub fn run_bench(
         "n_accepted": accepted.len(), "n_suggested": fitted.strips.len(),
         "removed_by_merge": fitted.removed_by_merge, "classifier": classifier.name(),
         "stages_p50_us": {"classify": classify_us, "fit_style": fit_us, "mesh": mesh_us,
-            "accepted_hair": accepted_us},
+            "full_mesh": full_mesh_us, "accepted_hair": accepted_us},
         "mesh_hash": hash
     }))
 }

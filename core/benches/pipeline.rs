@@ -151,7 +151,7 @@ fn benches(c: &mut Criterion) {
                         Some("scalp-medium-left"),
                     )
                     .expect("suggests");
-                black_box(s.mesh(engine.config.n_cross).expect("mesh"))
+                black_box(engine.strip_mesh(&s).expect("mesh"))
             })
         });
         group.bench_with_input(BenchmarkId::new("fit_only", n), &n, |b, _| {
@@ -262,6 +262,13 @@ fn benches(c: &mut Criterion) {
     group.bench_function("mesh", |b| {
         b.iter(|| hairbrush_core::mesh::mesh_strips(&strips, 3).expect("mesh"))
     });
+    // The same meshes with the topology shared (what a suggestion's preview makes).
+    let topology = std::sync::Arc::new(
+        hairbrush_core::mesh::StripTopology::new(3, strips.len()).expect("topology"),
+    );
+    group.bench_function("strip_mesh", |b| {
+        b.iter(|| hairbrush_core::mesh::StripMesh::new(&strips, topology.clone()).expect("mesh"))
+    });
     group.bench_function("fit_style_no_accepted", |b| {
         b.iter(|| engine_n.fit_style(style_index, &guides, &[]).expect("fits"))
     });
@@ -275,7 +282,7 @@ fn benches(c: &mut Criterion) {
                     Some("scalp-medium-left"),
                 )
                 .expect("suggests");
-            black_box(s.mesh(engine_n.config.n_cross).expect("mesh"))
+            black_box(engine_n.strip_mesh(&s).expect("mesh"))
         })
     });
     group.finish();

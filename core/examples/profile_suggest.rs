@@ -68,7 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for _ in 0..runs {
         let t0 = std::time::Instant::now();
         let s = engine.fit_style_over(0, &guides, &accepted)?;
-        let mesh = s.mesh(engine.config.n_cross)?;
+        let mesh = engine.strip_mesh(&s)?;
         times.push(t0.elapsed().as_secs_f64() * 1e6);
         last = Some(mesh);
     }

@@ -217,9 +217,9 @@ mod tests {
         for n_cross in [2, 3, 5] {
             let template = index_template(n_cross).expect("template");
             let mut baseline = Mesh::default();
-            mesh_strips_body(&refs, &template, &mut baseline);
+            mesh_strips_body(&refs, &template, &mut baseline, true);
             let mut copy = Mesh::default();
-            mesh_strips_dispatch(&refs, &template, &mut copy);
+            mesh_strips_dispatch(&refs, &template, &mut copy, true);
             assert!(!baseline.positions.is_empty());
             assert_eq!(baseline.digest_hex(), copy.digest_hex(), "{n_cross} across");
         }

@@ -8,6 +8,7 @@ use crate::error::{CoreError, Result};
 use crate::strip::{N_SAMPLES, Strip};
 use glam::{Vec2, Vec3, Vec3A};
 use sha2::{Digest, Sha256};
+use std::sync::Arc;
 
 /// An indexed triangle mesh with per-vertex normals and texture coordinates.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -49,24 +50,7 @@ impl Mesh {
 
     /// Canonical little-endian bytes: counts, then positions, normals, uvs and indices as raw bits.
     pub fn canonical_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(16 + self.positions.len() * 32 + self.indices.len() * 4);
-        for count in [self.positions.len(), self.indices.len()] {
-            out.extend_from_slice(&(count as u64).to_le_bytes());
-        }
-        for p in self.positions.iter().chain(&self.normals) {
-            for c in p.to_array() {
-                out.extend_from_slice(&c.to_bits().to_le_bytes());
-            }
-        }
-        for uv in &self.uvs {
-            for c in uv.to_array() {
-                out.extend_from_slice(&c.to_bits().to_le_bytes());
-            }
-        }
-        for i in &self.indices {
-            out.extend_from_slice(&i.to_le_bytes());
-        }
-        out
+        canonical_bytes(&self.positions, &self.normals, &self.uvs, &self.indices)
     }
 
     /// SHA-256 of [`Mesh::canonical_bytes`], as lowercase hex.
@@ -96,6 +80,28 @@ impl Mesh {
             })
             .collect();
     }
+}
+
+/// [`Mesh::canonical_bytes`] of a mesh's four arrays.
+fn canonical_bytes(positions: &[Vec3], normals: &[Vec3], uvs: &[Vec2], indices: &[u32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(16 + positions.len() * 32 + indices.len() * 4);
+    for count in [positions.len(), indices.len()] {
+        out.extend_from_slice(&(count as u64).to_le_bytes());
+    }
+    for p in positions.iter().chain(normals) {
+        for c in p.to_array() {
+            out.extend_from_slice(&c.to_bits().to_le_bytes());
+        }
+    }
+    for uv in uvs {
+        for c in uv.to_array() {
+            out.extend_from_slice(&c.to_bits().to_le_bytes());
+        }
+    }
+    for i in indices {
+        out.extend_from_slice(&i.to_le_bytes());
+    }
+    out
 }
 
 /// Lowercase hex of bytes.
@@ -139,51 +145,83 @@ pub(crate) fn index_template(n_cross: usize) -> Result<IndexTemplate> {
             indices.extend_from_slice(&[a, c, b, b, c, d]);
         }
     }
-    Ok(IndexTemplate { n_cross, indices })
+    // `u` across and `v` along: the same for every strip.
+    let uvs = (0..N_SAMPLES)
+        .flat_map(|i| {
+            let v = row_v(i);
+            (0..n_cross).map(move |j| Vec2::new(cross_u(j, n_cross), v))
+        })
+        .collect();
+    Ok(IndexTemplate {
+        n_cross,
+        indices,
+        uvs,
+    })
 }
 
-/// See [`index_template`].
+/// See [`index_template`]: one strip's triangle indices and texture coordinates, which every strip
+/// of `n_cross` vertices across shares (its indices offset by the strip's first vertex).
 pub(crate) struct IndexTemplate {
     n_cross: usize,
     indices: Vec<u32>,
+    uvs: Vec<Vec2>,
+}
+
+/// `u` of cross vertex `j` of `n_cross`: 0 at one edge, 1 at the other.
+#[inline(always)]
+fn cross_u(j: usize, n_cross: usize) -> f32 {
+    j as f32 / (n_cross - 1) as f32
 }
 
 /// [`mesh_strip_into`] with the index template made.
 #[inline(always)]
 fn mesh_strip_with(strip: &Strip, template: &IndexTemplate, mesh: &mut Mesh) {
-    let n_cross = template.n_cross;
     let base = mesh.positions.len() as u32;
-    // Per cross vertex j, with u ∈ [-1, 1]: the offset is half_width · (u, c·u²) in (r, n), and the
-    // normal d × (r·a + n·b) = a·n − b·r of the derivative (a, b) = half_width · (1, 2c·u), normalised,
-    // which does not depend on the width: both are precomputed once per strip.
-    let c = strip.curvature;
-    let mut cross: [CrossVertex; 64] = [(0.0, Vec2::ZERO, Vec2::ZERO); 64];
-    for (j, slot) in cross.iter_mut().enumerate().take(n_cross) {
-        let s = j as f32 / (n_cross - 1) as f32;
-        let u = 2.0 * s - 1.0;
-        let derivative = Vec2::new(1.0, 2.0 * c * u);
-        *slot = (
-            s,
-            Vec2::new(u, c * u * u),
-            derivative * (1.0 / derivative.length()),
-        );
-    }
-    let cross = &cross[..n_cross];
-    // The usual cross-section sizes get rows of a length known when compiling (unrolled).
-    match n_cross {
-        2 => extend_rows::<2>(strip, cross, mesh),
-        3 => extend_rows::<3>(strip, cross, mesh),
-        4 => extend_rows::<4>(strip, cross, mesh),
-        5 => extend_rows::<5>(strip, cross, mesh),
-        _ => extend_rows_any(strip, cross, mesh),
-    }
+    strip_vertices(
+        strip,
+        template.n_cross,
+        &mut mesh.positions,
+        &mut mesh.normals,
+    );
+    mesh.uvs.extend_from_slice(&template.uvs);
     mesh.indices
         .extend(template.indices.iter().map(|&index| base + index));
 }
 
-/// One cross-section vertex: `u` in [0, 1], the profile `(u, c·u²)` with `u` in [-1, 1], and the
-/// unit slope of the profile (see [`mesh_strip_with`]).
-type CrossVertex = (f32, Vec2, Vec2);
+/// The vertex positions and normals of one strip of `n_cross` vertices across, appended.
+#[inline(always)]
+fn strip_vertices(
+    strip: &Strip,
+    n_cross: usize,
+    positions: &mut Vec<Vec3>,
+    normals: &mut Vec<Vec3>,
+) {
+    // The usual cross-section sizes get rows of a length known when compiling (unrolled).
+    match n_cross {
+        2 => extend_rows::<2>(strip, positions, normals),
+        3 => extend_rows::<3>(strip, positions, normals),
+        4 => extend_rows::<4>(strip, positions, normals),
+        5 => extend_rows::<5>(strip, positions, normals),
+        _ => extend_rows_any(strip, n_cross, positions, normals),
+    }
+}
+
+/// One cross-section vertex: the profile `(u, c·u²)` with `u` in [-1, 1], and the unit slope of
+/// the profile. Per cross vertex j, the offset is half_width · (u, c·u²) in (r, n), and the normal
+/// d × (r·a + n·b) = a·n − b·r of the derivative (a, b) = half_width · (1, 2c·u), normalised,
+/// which does not depend on the width: both are made once per strip.
+type CrossVertex = (Vec2, Vec2);
+
+/// Cross vertex `j` of `n_cross` of a strip of curvature `c`.
+#[inline(always)]
+fn cross_vertex(c: f32, j: usize, n_cross: usize) -> CrossVertex {
+    let u = 2.0 * cross_u(j, n_cross) - 1.0;
+    let derivative = Vec2::new(1.0, 2.0 * c * u);
+    (
+        Vec2::new(u, c * u * u),
+        derivative * (1.0 / derivative.length()),
+    )
+}
 
 /// One sample's row as the vertices need it: the axis point, the frame's `r` and `n` (in 4-lane
 /// registers, `Vec3A`: one vector operation per term instead of three, each lane rounded as the
@@ -209,14 +247,14 @@ impl Row {
     }
 
     #[inline(always)]
-    fn position(&self, (_, profile, _): &CrossVertex) -> Vec3 {
+    fn position(&self, (profile, _): &CrossVertex) -> Vec3 {
         let (x, y) = (profile.x * self.half_width, profile.y * self.half_width);
         Vec3::from(self.p + self.r * x + self.n * y)
     }
 
     /// A zero width collapses the row onto the axis: its normals are the frame's.
     #[inline(always)]
-    fn normal(&self, (_, _, slope): &CrossVertex) -> Vec3 {
+    fn normal(&self, (_, slope): &CrossVertex) -> Vec3 {
         if self.half_width * self.half_width <= 1e-20 {
             Vec3::from(self.n)
         } else {
@@ -231,43 +269,46 @@ fn row_v(i: usize) -> f32 {
     i as f32 / (N_SAMPLES - 1) as f32
 }
 
-/// The vertex rows of one strip of `N` vertices across, appended to the mesh's positions, normals
-/// and uvs row by row: each row made in registers and copied to the end of its array, so the
-/// vertices are written where they belong and nothing else is. Until session 25 the arrays were
-/// first resized, which zero-filled them, then written over; measured alternately in one process
-/// at 2,000 strips, the mesh stage is 8–22 % faster for extending each array once per strip from an
+/// The vertex rows of one strip of `N` vertices across, appended to the positions and normals row
+/// by row: each row made in registers and copied to the end of its array, so the vertices are
+/// written where they belong and nothing else is. Until session 25 the arrays were first resized,
+/// which zero-filled them, then written over; measured alternately in one process at 2,000
+/// strips, the mesh stage is 8–22 % faster for extending each array once per strip from an
 /// iterator, and 5–8 % faster again for these rows (fewer instructions: the iterator's loop was
 /// compiled outside the AVX2 copy). Whole strips made on the stack first and copied were twice as
-/// slow.
+/// slow, and so were rows flat-mapped into one `extend` per array (session 28: its loop, too, was
+/// compiled outside the AVX2 copy, and copied each row through the stack).
 #[inline(always)]
-fn extend_rows<const N: usize>(strip: &Strip, cross: &[CrossVertex], mesh: &mut Mesh) {
-    let Ok(cross) = <&[CrossVertex; N]>::try_from(cross) else {
-        return extend_rows_any(strip, cross, mesh);
-    };
-    mesh.positions.reserve(N_SAMPLES * N);
-    mesh.normals.reserve(N_SAMPLES * N);
-    mesh.uvs.reserve(N_SAMPLES * N);
+fn extend_rows<const N: usize>(strip: &Strip, positions: &mut Vec<Vec3>, normals: &mut Vec<Vec3>) {
+    let cross: [CrossVertex; N] = std::array::from_fn(|j| cross_vertex(strip.curvature, j, N));
+    positions.reserve(N_SAMPLES * N);
+    normals.reserve(N_SAMPLES * N);
     for i in 0..N_SAMPLES {
         let row = Row::of(strip, i);
-        let positions: [Vec3; N] = std::array::from_fn(|j| row.position(&cross[j]));
-        mesh.positions.extend_from_slice(&positions);
-        let normals: [Vec3; N] = std::array::from_fn(|j| row.normal(&cross[j]));
-        mesh.normals.extend_from_slice(&normals);
-        let v = row_v(i);
-        let uvs: [Vec2; N] = std::array::from_fn(|j| Vec2::new(cross[j].0, v));
-        mesh.uvs.extend_from_slice(&uvs);
+        let row_positions: [Vec3; N] = std::array::from_fn(|j| row.position(&cross[j]));
+        positions.extend_from_slice(&row_positions);
+        let row_normals: [Vec3; N] = std::array::from_fn(|j| row.normal(&cross[j]));
+        normals.extend_from_slice(&row_normals);
     }
 }
 
-/// [`extend_rows`] for any cross-section size, each row extended from an iterator.
+/// [`extend_rows`] for any cross-section size (at most 64), each row extended from an iterator.
 #[inline(always)]
-fn extend_rows_any(strip: &Strip, cross: &[CrossVertex], mesh: &mut Mesh) {
+fn extend_rows_any(
+    strip: &Strip,
+    n_cross: usize,
+    positions: &mut Vec<Vec3>,
+    normals: &mut Vec<Vec3>,
+) {
+    let mut cross = [(Vec2::ZERO, Vec2::ZERO); 64];
+    for (j, slot) in cross.iter_mut().enumerate().take(n_cross) {
+        *slot = cross_vertex(strip.curvature, j, n_cross);
+    }
+    let cross = &cross[..n_cross.min(64)];
     for i in 0..N_SAMPLES {
         let row = Row::of(strip, i);
-        mesh.positions.extend(cross.iter().map(|c| row.position(c)));
-        mesh.normals.extend(cross.iter().map(|c| row.normal(c)));
-        let v = row_v(i);
-        mesh.uvs.extend(cross.iter().map(|c| Vec2::new(c.0, v)));
+        positions.extend(cross.iter().map(|c| row.position(c)));
+        normals.extend(cross.iter().map(|c| row.normal(c)));
     }
 }
 
@@ -285,26 +326,192 @@ pub fn mesh_strips<'a>(
         uvs: Vec::with_capacity(n_vertices),
         indices: Vec::with_capacity(strips.len() * template.indices.len()),
     };
-    mesh_strips_dispatch(&strips, &template, &mut mesh);
+    mesh_strips_dispatch(&strips, &template, &mut mesh, true);
     Ok(mesh)
 }
 
-/// The meshes of `strips` appended to `mesh`.
+/// The meshes of `strips` appended to `mesh`: their vertices, and with `topology` their texture
+/// coordinates and triangles too.
 #[inline(always)]
-pub(crate) fn mesh_strips_body(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) {
+pub(crate) fn mesh_strips_body(
+    strips: &[&Strip],
+    template: &IndexTemplate,
+    mesh: &mut Mesh,
+    topology: bool,
+) {
     for (k, strip) in strips.iter().enumerate() {
         // The strip two ahead (see `crate::cpu::prefetch`).
         if let Some(&next) = strips.get(k + 2) {
             crate::cpu::prefetch(next, size_of::<Strip>());
         }
-        mesh_strip_with(strip, template, mesh);
+        if topology {
+            mesh_strip_with(strip, template, mesh);
+        } else {
+            strip_vertices(
+                strip,
+                template.n_cross,
+                &mut mesh.positions,
+                &mut mesh.normals,
+            );
+        }
     }
 }
 
 crate::cpu::avx2_copy! {
     /// [`mesh_strips_body`], compiled for AVX2 where the CPU has it (the same bits: see
     /// [`crate::cpu`]).
-    pub(crate) fn mesh_strips_dispatch(strips: &[&Strip], template: &IndexTemplate, mesh: &mut Mesh) = mesh_strips_body;
+    pub(crate) fn mesh_strips_dispatch(
+        strips: &[&Strip],
+        template: &IndexTemplate,
+        mesh: &mut Mesh,
+        topology: bool,
+    ) = mesh_strips_body;
+}
+
+/// The texture coordinates and triangles of up to `capacity` strips of `n_cross` vertices across,
+/// one after another: the part of their meshes that does not depend on the strips (every strip
+/// has [`N_SAMPLES`] rows of `n_cross` vertices, so strip `k`'s triangles are the first strip's
+/// offset by `k` strips' vertices, and every strip has the same texture coordinates). A
+/// [`StripMesh`] shares it instead of writing it again for every strip of every mesh: for a
+/// 2,000-strip suggestion 4.9 of the mesh's 8.5 MB. The topology of fewer strips is a prefix of
+/// it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StripTopology {
+    n_cross: usize,
+    capacity: usize,
+    uvs: Vec<Vec2>,
+    indices: Vec<u32>,
+}
+
+impl StripTopology {
+    /// The topology of up to `capacity` strips of `n_cross` (2 to 64) vertices across; an error
+    /// when their vertices could not be numbered in 32 bits.
+    pub fn new(n_cross: usize, capacity: usize) -> Result<Self> {
+        let template = index_template(n_cross)?;
+        let per_strip = (N_SAMPLES * n_cross) as u64;
+        if capacity as u64 * per_strip > u64::from(u32::MAX) {
+            return Err(CoreError::InvalidParameter {
+                name: "strips",
+                value: capacity.to_string(),
+                reason: "a mesh numbers its vertices in 32 bits",
+            });
+        }
+        let mut uvs = Vec::with_capacity(capacity * template.uvs.len());
+        let mut indices = Vec::with_capacity(capacity * template.indices.len());
+        for k in 0..capacity {
+            let base = (k as u64 * per_strip) as u32;
+            uvs.extend_from_slice(&template.uvs);
+            indices.extend(template.indices.iter().map(|&index| base + index));
+        }
+        Ok(Self {
+            n_cross,
+            capacity,
+            uvs,
+            indices,
+        })
+    }
+
+    /// Vertices across each strip.
+    pub fn n_cross(&self) -> usize {
+        self.n_cross
+    }
+
+    /// How many strips it covers.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+}
+
+/// The U-shaped meshes of many strips (see [`mesh_strips`]) with their [`StripTopology`] shared:
+/// the vertex positions and normals are the mesh's own, the texture coordinates and triangles
+/// its topology's first strips'. The same mesh as [`mesh_strips`] makes ([`StripMesh::to_mesh`]),
+/// with the same digest, for 42 % of the bytes written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StripMesh {
+    /// Vertex positions, strip after strip.
+    pub positions: Vec<Vec3>,
+    /// Unit vertex normals.
+    pub normals: Vec<Vec3>,
+    topology: Arc<StripTopology>,
+    n_strips: usize,
+}
+
+impl StripMesh {
+    /// The meshes of `strips`, in order, over `topology`; an error when there are more strips than
+    /// it covers.
+    pub fn new<'a>(
+        strips: impl IntoIterator<Item = &'a Strip>,
+        topology: Arc<StripTopology>,
+    ) -> Result<Self> {
+        let strips: Vec<&Strip> = strips.into_iter().collect();
+        if strips.len() > topology.capacity {
+            return Err(CoreError::InvalidParameter {
+                name: "strips",
+                value: strips.len().to_string(),
+                reason: "more strips than the mesh topology covers",
+            });
+        }
+        let template = IndexTemplate {
+            n_cross: topology.n_cross,
+            indices: Vec::new(),
+            uvs: Vec::new(),
+        };
+        let n_vertices = strips.len() * N_SAMPLES * topology.n_cross;
+        let mut mesh = Mesh {
+            positions: Vec::with_capacity(n_vertices),
+            normals: Vec::with_capacity(n_vertices),
+            ..Mesh::default()
+        };
+        mesh_strips_dispatch(&strips, &template, &mut mesh, false);
+        Ok(Self {
+            positions: mesh.positions,
+            normals: mesh.normals,
+            n_strips: strips.len(),
+            topology,
+        })
+    }
+
+    /// How many strips.
+    pub fn n_strips(&self) -> usize {
+        self.n_strips
+    }
+
+    /// The shared topology.
+    pub fn topology(&self) -> &Arc<StripTopology> {
+        &self.topology
+    }
+
+    /// Texture coordinates of the vertices.
+    pub fn uvs(&self) -> &[Vec2] {
+        let n = self.n_strips * N_SAMPLES * self.topology.n_cross;
+        &self.topology.uvs[..n.min(self.topology.uvs.len())]
+    }
+
+    /// Triangle list, counter-clockwise seen from the normals' side.
+    pub fn indices(&self) -> &[u32] {
+        let n = self.n_strips * (N_SAMPLES - 1) * (self.topology.n_cross - 1) * 6;
+        &self.topology.indices[..n.min(self.topology.indices.len())]
+    }
+
+    /// The mesh with its topology copied in.
+    pub fn to_mesh(&self) -> Mesh {
+        Mesh {
+            positions: self.positions.clone(),
+            normals: self.normals.clone(),
+            uvs: self.uvs().to_vec(),
+            indices: self.indices().to_vec(),
+        }
+    }
+
+    /// [`Mesh::canonical_bytes`] of [`StripMesh::to_mesh`].
+    pub fn canonical_bytes(&self) -> Vec<u8> {
+        canonical_bytes(&self.positions, &self.normals, self.uvs(), self.indices())
+    }
+
+    /// [`Mesh::digest_hex`] of [`StripMesh::to_mesh`].
+    pub fn digest_hex(&self) -> String {
+        hex(&Sha256::digest(self.canonical_bytes()))
+    }
 }
 
 #[cfg(test)]
@@ -350,6 +557,48 @@ mod tests {
             }
         }
         assert!(mesh_strip(&s, 1).is_err());
+    }
+
+    /// A strip mesh over a shared topology is the mesh `mesh_strips` makes, bit for bit, for any
+    /// count of strips the topology covers (its prefix), and it refuses more.
+    #[test]
+    fn strip_meshes_share_a_topology_and_equal_full_meshes() {
+        let strips: Vec<Strip> = (0..7)
+            .map(|k| {
+                let pts: Vec<Vec3> = (0..40)
+                    .map(|i| {
+                        let t = i as f32 * 0.05;
+                        Vec3::new(
+                            0.1 * k as f32 + 0.02 * t,
+                            -t,
+                            libm::sinf(t * (1.0 + k as f32)),
+                        )
+                    })
+                    .collect();
+                let mut s =
+                    Strip::from_polyline(&pts, StripStyle::default(), Vec3::Z).expect("strip");
+                s.curvature = 0.1 * k as f32;
+                s
+            })
+            .collect();
+        for n_cross in [2usize, 3, 4, 5, 7] {
+            let topology = Arc::new(StripTopology::new(n_cross, 6).expect("topology"));
+            assert_eq!((topology.n_cross(), topology.capacity()), (n_cross, 6));
+            for n in [0usize, 1, 4, 6] {
+                let shared = StripMesh::new(&strips[..n], topology.clone()).expect("mesh");
+                let full = mesh_strips(&strips[..n], n_cross).expect("mesh");
+                assert_eq!(shared.n_strips(), n);
+                assert_eq!(shared.to_mesh(), full, "{n} strips, {n_cross} across");
+                assert_eq!(shared.digest_hex(), full.digest_hex());
+                assert!(Arc::ptr_eq(shared.topology(), &topology));
+            }
+            let err = StripMesh::new(&strips, topology).expect_err("more strips than covered");
+            assert!(err.to_string().contains("topology"), "{err}");
+        }
+        assert!(StripTopology::new(1, 4).is_err());
+        assert!(StripTopology::new(65, 4).is_err());
+        let err = StripTopology::new(64, 3_000_000).expect_err("too many vertices for u32");
+        assert!(err.to_string().contains("32 bits"), "{err}");
     }
 
     #[test]

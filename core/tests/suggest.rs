@@ -261,6 +261,11 @@ fn suggestions_are_byte_identical() {
         a.mesh(3).expect("mesh").digest_hex(),
         b.mesh(3).expect("mesh").digest_hex()
     );
+    // The preview's meshes (topology shared between suggestions) are the same mesh.
+    let shared = engine.strip_mesh(&a).expect("mesh");
+    assert_eq!(shared.to_mesh(), a.mesh(3).expect("mesh"));
+    let again = engine.strip_mesh(&b).expect("mesh");
+    assert!(std::sync::Arc::ptr_eq(shared.topology(), again.topology()));
     let other = Engine::new(head, db, SuggestConfig::default());
     assert_eq!(
         a,

@@ -20,7 +20,7 @@ use crate::db::{StripInfo, Style};
 use crate::distance::mean_sample_distance;
 use crate::error::{CoreError, Result};
 use crate::head::Head;
-use crate::mesh::{Mesh, mesh_strips};
+use crate::mesh::{Mesh, StripMesh, StripTopology, mesh_strips};
 use crate::strip::{
     Axis, FRAME_LANES, Frame, N_SAMPLES, Strip, axis_length, bishop_frames_into,
     bishop_frames_x8_into,
@@ -29,6 +29,7 @@ pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_style
 pub use fit::{Coefficients, FitConfig};
 use glam::Vec3;
 pub use index::DbIndex;
+use std::sync::{Arc, OnceLock};
 
 /// Version of the suggestion engine's arithmetic, recorded in every accept
 /// ([`crate::session::op::Accept::engine`]). Raise it with any change that alters a suggestion's
@@ -177,6 +178,9 @@ pub struct Engine<'a> {
     pub index: DbIndex<'a>,
     /// Settings.
     pub config: SuggestConfig,
+    /// The mesh topology of as many strips as the largest style has, `config.n_cross` across:
+    /// made the first time a suggestion is meshed ([`Engine::strip_mesh`]), then shared.
+    topology: OnceLock<Arc<StripTopology>>,
 }
 
 impl<'a> Engine<'a> {
@@ -186,7 +190,34 @@ impl<'a> Engine<'a> {
             head,
             index: DbIndex::new(db),
             config,
+            topology: OnceLock::new(),
         }
+    }
+
+    /// The meshes of a suggestion's strips, `config.n_cross` vertices across, with the texture
+    /// coordinates and triangles shared from one [`StripTopology`] kept for every suggestion (see
+    /// [`StripMesh`]): the same mesh, and digest, as [`Suggestion::mesh`] gives, for 42 % of its
+    /// bytes written. What a preview of each suggestion needs.
+    pub fn strip_mesh(&self, suggestion: &Suggestion) -> Result<StripMesh> {
+        let n = suggestion.strips.len();
+        // A suggestion has at most as many strips as its style (each strip of the style once).
+        let capacity = self
+            .index
+            .db
+            .styles
+            .iter()
+            .map(Style::n_strips)
+            .max()
+            .unwrap_or(0);
+        let topology = if n > capacity {
+            Arc::new(StripTopology::new(self.config.n_cross, n)?)
+        } else if let Some(shared) = self.topology.get() {
+            shared.clone()
+        } else {
+            let made = Arc::new(StripTopology::new(self.config.n_cross, capacity)?);
+            self.topology.get_or_init(|| made).clone()
+        };
+        StripMesh::new(&suggestion.strips, topology)
     }
 
     /// Classifies the latest guides.
