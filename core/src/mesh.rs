@@ -373,8 +373,8 @@ crate::cpu::avx2_copy! {
 /// has [`N_SAMPLES`] rows of `n_cross` vertices, so strip `k`'s triangles are the first strip's
 /// offset by `k` strips' vertices, and every strip has the same texture coordinates). A
 /// [`StripMesh`] shares it instead of writing it again for every strip of every mesh: for a
-/// 2,000-strip suggestion 4.9 of the mesh's 8.5 MB. The topology of fewer strips is a prefix of
-/// it.
+/// 2,000-strip suggestion (3 vertices across) 4.2 of the mesh's 8.5 MB. The topology of fewer
+/// strips is a prefix of it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StripTopology {
     n_cross: usize,
@@ -425,7 +425,7 @@ impl StripTopology {
 /// The U-shaped meshes of many strips (see [`mesh_strips`]) with their [`StripTopology`] shared:
 /// the vertex positions and normals are the mesh's own, the texture coordinates and triangles
 /// its topology's first strips'. The same mesh as [`mesh_strips`] makes ([`StripMesh::to_mesh`]),
-/// with the same digest, for 42 % of the bytes written.
+/// with the same digest, for half the bytes written (3 vertices across: 2,160 of 4,272 a strip).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StripMesh {
     /// Vertex positions, strip after strip.

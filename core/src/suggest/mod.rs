@@ -196,7 +196,7 @@ impl<'a> Engine<'a> {
 
     /// The meshes of a suggestion's strips, `config.n_cross` vertices across, with the texture
     /// coordinates and triangles shared from one [`StripTopology`] kept for every suggestion (see
-    /// [`StripMesh`]): the same mesh, and digest, as [`Suggestion::mesh`] gives, for 42 % of its
+    /// [`StripMesh`]): the same mesh, and digest, as [`Suggestion::mesh`] gives, for half of its
     /// bytes written. What a preview of each suggestion needs.
     pub fn strip_mesh(&self, suggestion: &Suggestion) -> Result<StripMesh> {
         let n = suggestion.strips.len();
