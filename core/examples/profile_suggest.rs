@@ -1,8 +1,8 @@
 //! A fixed suggestion workload for instruction-count profiling (`valgrind --tool=callgrind`), which
 //! repeats on any host where wall-clock timings do not: the fitting of one 2,000-strip style (the
-//! `bench suggest` style) to 6 guides, then its meshes, `RUNS` times (default 5), with or without
-//! accepted hair (its occupancy grid built once, before the runs, as an editor builds it when that
-//! hair changes). Prints the mesh digest so that a change can be checked to keep the output, and
+//! `bench suggest` style) to 6 guides, then its meshes (`Engine::strip_mesh`, as `bench suggest`
+//! makes them), `RUNS` times (default 5), with or without accepted hair (its occupancy grid built
+//! once, before the runs, as an editor builds it when that hair changes). Prints the mesh digest so that a change can be checked to keep the output, and
 //! with `PROFILE_SUGGEST_TIMES=1` the runs' wall-clock p50 / p99 on stderr.
 //!
 //! `cargo run --release -p hairbrush-core --example profile_suggest -- [RUNS] [none|half] [STRIPS]`
