@@ -429,9 +429,9 @@ impl StripTopology {
 #[derive(Debug, Clone, PartialEq)]
 pub struct StripMesh {
     /// Vertex positions, strip after strip.
-    pub positions: Vec<Vec3>,
+    positions: Vec<Vec3>,
     /// Unit vertex normals.
-    pub normals: Vec<Vec3>,
+    normals: Vec<Vec3>,
     topology: Arc<StripTopology>,
     n_strips: usize,
 }
@@ -474,6 +474,16 @@ impl StripMesh {
     /// How many strips.
     pub fn n_strips(&self) -> usize {
         self.n_strips
+    }
+
+    /// Vertex positions, strip after strip ([`N_SAMPLES`] rows of `n_cross` each).
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+
+    /// Unit vertex normals.
+    pub fn normals(&self) -> &[Vec3] {
+        &self.normals
     }
 
     /// The shared topology.
