@@ -154,7 +154,8 @@ pub struct Suggestion {
 }
 
 impl Suggestion {
-    /// Meshes of the suggested strips.
+    /// Meshes of the suggested strips, every array written out (for export; a preview of each
+    /// suggestion makes the same mesh with its topology shared, [`Engine::strip_mesh`]).
     pub fn mesh(&self, n_cross: usize) -> Result<Mesh> {
         mesh_strips(&self.strips, n_cross)
     }
