@@ -340,7 +340,9 @@ impl Op {
 }
 
 /// The ops of schema version 1, read into this version's types: the same encoding but for an
-/// accept, which had no engine version.
+/// accept, which had no engine version. The types it shares with this version (ids, strokes,
+/// quantised strips) are encoded as they were in version 1; a later schema that changes one of
+/// them needs a frozen copy of it here.
 mod v1 {
     use super::{OpId, QuantisedStrips, StripId, Stroke, StrokeRole, Vec3};
     use serde::Deserialize;
