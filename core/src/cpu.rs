@@ -217,9 +217,9 @@ mod tests {
         for n_cross in [2, 3, 5] {
             let template = index_template(n_cross).expect("template");
             let mut baseline = Mesh::default();
-            mesh_strips_body(&refs, &template, &mut baseline, true);
+            mesh_strips_body(&refs, n_cross, Some(&template), &mut baseline);
             let mut copy = Mesh::default();
-            mesh_strips_dispatch(&refs, &template, &mut copy, true);
+            mesh_strips_dispatch(&refs, n_cross, Some(&template), &mut copy);
             assert!(!baseline.positions.is_empty());
             assert_eq!(baseline.digest_hex(), copy.digest_hex(), "{n_cross} across");
         }

@@ -167,6 +167,15 @@ pub(crate) struct IndexTemplate {
     uvs: Vec<Vec2>,
 }
 
+impl IndexTemplate {
+    /// One strip's texture coordinates and triangles appended, its first vertex `base`.
+    #[inline(always)]
+    fn append(&self, base: u32, uvs: &mut Vec<Vec2>, indices: &mut Vec<u32>) {
+        uvs.extend_from_slice(&self.uvs);
+        indices.extend(self.indices.iter().map(|&index| base + index));
+    }
+}
+
 /// `u` of cross vertex `j` of `n_cross`: 0 at one edge, 1 at the other.
 #[inline(always)]
 fn cross_u(j: usize, n_cross: usize) -> f32 {
@@ -183,9 +192,7 @@ fn mesh_strip_with(strip: &Strip, template: &IndexTemplate, mesh: &mut Mesh) {
         &mut mesh.positions,
         &mut mesh.normals,
     );
-    mesh.uvs.extend_from_slice(&template.uvs);
-    mesh.indices
-        .extend(template.indices.iter().map(|&index| base + index));
+    template.append(base, &mut mesh.uvs, &mut mesh.indices);
 }
 
 /// The vertex positions and normals of one strip of `n_cross` vertices across, appended.
@@ -326,33 +333,27 @@ pub fn mesh_strips<'a>(
         uvs: Vec::with_capacity(n_vertices),
         indices: Vec::with_capacity(strips.len() * template.indices.len()),
     };
-    mesh_strips_dispatch(&strips, &template, &mut mesh, true);
+    mesh_strips_dispatch(&strips, n_cross, Some(&template), &mut mesh);
     Ok(mesh)
 }
 
-/// The meshes of `strips` appended to `mesh`: their vertices, and with `topology` their texture
-/// coordinates and triangles too.
+/// The meshes of `strips`, `n_cross` vertices across, appended to `mesh`: their vertices, and
+/// with a `template` (made for `n_cross`) their texture coordinates and triangles too.
 #[inline(always)]
 pub(crate) fn mesh_strips_body(
     strips: &[&Strip],
-    template: &IndexTemplate,
+    n_cross: usize,
+    template: Option<&IndexTemplate>,
     mesh: &mut Mesh,
-    topology: bool,
 ) {
     for (k, strip) in strips.iter().enumerate() {
         // The strip two ahead (see `crate::cpu::prefetch`).
         if let Some(&next) = strips.get(k + 2) {
             crate::cpu::prefetch(next, size_of::<Strip>());
         }
-        if topology {
-            mesh_strip_with(strip, template, mesh);
-        } else {
-            strip_vertices(
-                strip,
-                template.n_cross,
-                &mut mesh.positions,
-                &mut mesh.normals,
-            );
+        match template {
+            Some(template) => mesh_strip_with(strip, template, mesh),
+            None => strip_vertices(strip, n_cross, &mut mesh.positions, &mut mesh.normals),
         }
     }
 }
@@ -362,9 +363,9 @@ crate::cpu::avx2_copy! {
     /// [`crate::cpu`]).
     pub(crate) fn mesh_strips_dispatch(
         strips: &[&Strip],
-        template: &IndexTemplate,
+        n_cross: usize,
+        template: Option<&IndexTemplate>,
         mesh: &mut Mesh,
-        topology: bool,
     ) = mesh_strips_body;
 }
 
@@ -399,9 +400,7 @@ impl StripTopology {
         let mut uvs = Vec::with_capacity(capacity * template.uvs.len());
         let mut indices = Vec::with_capacity(capacity * template.indices.len());
         for k in 0..capacity {
-            let base = (k as u64 * per_strip) as u32;
-            uvs.extend_from_slice(&template.uvs);
-            indices.extend(template.indices.iter().map(|&index| base + index));
+            template.append((k as u64 * per_strip) as u32, &mut uvs, &mut indices);
         }
         Ok(Self {
             n_cross,
@@ -451,18 +450,13 @@ impl StripMesh {
                 reason: "more strips than the mesh topology covers",
             });
         }
-        let template = IndexTemplate {
-            n_cross: topology.n_cross,
-            indices: Vec::new(),
-            uvs: Vec::new(),
-        };
         let n_vertices = strips.len() * N_SAMPLES * topology.n_cross;
         let mut mesh = Mesh {
             positions: Vec::with_capacity(n_vertices),
             normals: Vec::with_capacity(n_vertices),
             ..Mesh::default()
         };
-        mesh_strips_dispatch(&strips, &template, &mut mesh, false);
+        mesh_strips_dispatch(&strips, topology.n_cross, None, &mut mesh);
         Ok(Self {
             positions: mesh.positions,
             normals: mesh.normals,

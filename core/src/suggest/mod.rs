@@ -201,22 +201,19 @@ impl<'a> Engine<'a> {
     /// bytes written. What a preview of each suggestion needs.
     pub fn strip_mesh(&self, suggestion: &Suggestion) -> Result<StripMesh> {
         let n = suggestion.strips.len();
-        // A suggestion has at most as many strips as its style (each strip of the style once).
-        let capacity = self
-            .index
-            .db
-            .styles
-            .iter()
-            .map(Style::n_strips)
-            .max()
-            .unwrap_or(0);
-        let topology = if n > capacity {
-            Arc::new(StripTopology::new(self.config.n_cross, n)?)
-        } else if let Some(shared) = self.topology.get() {
-            shared.clone()
-        } else {
-            let made = Arc::new(StripTopology::new(self.config.n_cross, capacity)?);
-            self.topology.get_or_init(|| made).clone()
+        let topology = match self.topology.get() {
+            Some(shared) if n <= shared.capacity() => shared.clone(),
+            // A suggestion has at most as many strips as its style (each strip of the style once),
+            // so this is only for a style the engine was not made with.
+            Some(_) => Arc::new(StripTopology::new(self.config.n_cross, n)?),
+            None => {
+                let largest = self.index.db.styles.iter().map(Style::n_strips).max();
+                let made = Arc::new(StripTopology::new(
+                    self.config.n_cross,
+                    largest.unwrap_or(0).max(n),
+                )?);
+                self.topology.get_or_init(|| made).clone()
+            }
         };
         StripMesh::new(&suggestion.strips, topology)
     }
