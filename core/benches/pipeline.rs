@@ -196,6 +196,34 @@ fn benches(c: &mut Criterion) {
             inside
         })
     });
+    // The same axes collided around their strips' mean shapes, as a suggestion does
+    // (`Head::resolve_axis_collision_around`, reaches from `Head::distance_lower_bound`, made
+    // before timing as the engine makes them once per style).
+    let means = &engine_n.index.styles[style_index].means;
+    let reaches: Vec<[f32; hairbrush_core::strip::N_SAMPLES]> = means
+        .iter()
+        .zip(&sized.strips)
+        .map(|(mean, info)| {
+            mean.map(|m| {
+                let r = head.distance_lower_bound(m) - info.clearance;
+                if r > 0.0 { r * r } else { -1.0 }
+            })
+        })
+        .collect();
+    group.bench_function("collision_around", |b| {
+        b.iter(|| {
+            let mut inside = 0;
+            for (((axis, info), mean), reach) in
+                axes.iter().zip(&sized.strips).zip(means).zip(&reaches)
+            {
+                let mut axis: hairbrush_core::strip::Axis = *axis;
+                inside +=
+                    head.resolve_axis_collision_around(&mut axis, info.clearance, mean, reach);
+                black_box(&axis);
+            }
+            inside
+        })
+    });
     group.bench_function("frames", |b| {
         b.iter(|| {
             axes.iter()

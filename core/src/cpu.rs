@@ -97,7 +97,9 @@ pub(crate) fn prefetch<T>(start: *const T, bytes: usize) {
 mod tests {
     use super::has_avx2;
     use crate::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
-    use crate::head::{Head, resolve_axis_collision_dispatch};
+    use crate::head::{
+        Head, resolve_axis_collision_around_dispatch, resolve_axis_collision_dispatch,
+    };
     use crate::mesh::{Mesh, index_template, mesh_strips_body, mesh_strips_dispatch};
     use crate::rng::SplitMix64;
     use crate::strip::{
@@ -202,6 +204,37 @@ mod tests {
             moved += usize::from(a != axis);
         }
         assert!(moved > 20, "only {moved} strips needed pushing out");
+        // The same around the strips' mean shapes, as a suggestion collides them.
+        let reach = engine.clear_reach(0, style, prepared);
+        let means = prepared.ordered_means(style);
+        let mut moved = 0;
+        for (p, &j) in prepared.order.iter().enumerate().step_by(5) {
+            let (j, info) = (j as usize, &prepared.ordered_strips[p]);
+            let pull = 0.3 * (j % 7) as f32 / 6.0;
+            let axis: crate::strip::Axis =
+                std::array::from_fn(|k| style.models[1][j][k].lerp(centre, pull));
+            let (mut a, mut b) = (axis, axis);
+            let inside_a = head.resolve_axis_collision_around_body(
+                &mut a,
+                info.clearance,
+                &means[p],
+                &reach[p],
+            );
+            let inside_b = resolve_axis_collision_around_dispatch(
+                &head,
+                &mut b,
+                info.clearance,
+                &means[p],
+                &reach[p],
+            );
+            assert_eq!(inside_a, inside_b, "strip {j}");
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "strip {j}");
+            moved += usize::from(a != axis);
+        }
+        assert!(
+            moved > 20,
+            "only {moved} strips needed pushing out around the means"
+        );
 
         // Frames eight strips at a time, and meshes.
         for eight in kept.chunks_exact(FRAME_LANES).take(20) {

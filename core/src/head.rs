@@ -11,9 +11,11 @@ use crate::levelset::{LevelSet, SignedSurface};
 use crate::mesh::Mesh;
 use crate::obj::ObjMesh;
 use crate::rng::SplitMix64;
+use crate::strip::{Axis, N_SAMPLES};
 use glam::{Vec2, Vec3};
 use rstar::{AABB, PointDistance, RTree, RTreeObject};
 use std::collections::BTreeMap;
+use std::sync::OnceLock;
 
 /// Head and neck of MakeHuman's hm08 base mesh (CC0; see `assets/makehuman/LICENSE-CC0.txt`).
 pub const HM08_HEAD_OBJ: &[u8] = include_bytes!("../assets/makehuman/hm08_head.obj");
@@ -263,6 +265,88 @@ pub struct Head {
     scalp_tree: RTree<TriangleObject>,
     level_set: LevelSet,
     mesh: Mesh,
+    /// Exact distances on a coarse grid, made the first time a bound needs them (see
+    /// [`Head::distance_lower_bound`]).
+    coarse: OnceLock<CoarseDistances>,
+}
+
+/// Exact distances to the head at the nodes of a grid [`CoarseDistances::FACTOR`] times coarser
+/// than the level set's, over the same box (about 15,000 nodes for hm08, 0.1 s of tree searches):
+/// lower bounds far from the surface, where the level set's propagated distances are not bounds
+/// (see [`LevelSet::cell_lower_bound`]). Such a bound is tight where a corner of the coarse cell
+/// lies behind the point, seen from the surface.
+#[derive(Debug, Clone)]
+struct CoarseDistances {
+    origin: Vec3,
+    cell: f32,
+    dims: [usize; 3],
+    /// Per node (x fastest); `−∞` where the node is inside the head by the exact test or the
+    /// level set (an inside node bounds nothing outside).
+    distance: Vec<f32>,
+}
+
+impl CoarseDistances {
+    const FACTOR: usize = 4;
+
+    fn new(head: &Head) -> Self {
+        let level_set = &head.level_set;
+        let cell = level_set.cell() * Self::FACTOR as f32;
+        let origin = level_set.origin();
+        let dims = level_set
+            .dims()
+            .map(|n| n.saturating_sub(1).div_ceil(Self::FACTOR) + 1);
+        let mut distance = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let node = origin + Vec3::new(i as f32, j as f32, k as f32) * cell;
+                    let exact = head.signed_distance_exact(node);
+                    distance.push(if exact > 0.0 && level_set.signed_distance(node) > 0.0 {
+                        exact
+                    } else {
+                        f32::NEG_INFINITY
+                    });
+                }
+            }
+        }
+        Self {
+            origin,
+            cell,
+            dims,
+            distance,
+        }
+    }
+
+    /// The largest, over the eight nodes of `p`'s cell (the nearest cell for a `p` outside the
+    /// grid), of the node's distance less `p`'s distance to it: the distance is 1-Lipschitz.
+    fn lower_bound(&self, p: Vec3) -> f32 {
+        if !p.is_finite() || self.dims.iter().any(|&n| n < 2) {
+            return f32::NEG_INFINITY;
+        }
+        let local = ((p - self.origin) / self.cell).max(Vec3::ZERO);
+        let i0 = [
+            (local.x as usize).min(self.dims[0] - 2),
+            (local.y as usize).min(self.dims[1] - 2),
+            (local.z as usize).min(self.dims[2] - 2),
+        ];
+        let mut best = f32::NEG_INFINITY;
+        for (di, dj, dk) in [
+            (0, 0, 0),
+            (1, 0, 0),
+            (0, 1, 0),
+            (1, 1, 0),
+            (0, 0, 1),
+            (1, 0, 1),
+            (0, 1, 1),
+            (1, 1, 1),
+        ] {
+            let (i, j, k) = (i0[0] + di, i0[1] + dj, i0[2] + dk);
+            let node = self.origin + Vec3::new(i as f32, j as f32, k as f32) * self.cell;
+            let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];
+            best = best.max(d - p.distance(node));
+        }
+        best
+    }
 }
 
 impl Head {
@@ -429,6 +513,7 @@ impl Head {
                 scalp_tree: RTree::bulk_load(scalp_objects),
                 level_set,
                 mesh,
+                coarse: OnceLock::new(),
             },
             reused,
         ))
@@ -517,6 +602,33 @@ impl Head {
         self.surface_point(&self.tree, p)
             .map(|(_, d)| d)
             .unwrap_or(f32::NAN)
+    }
+
+    /// A lower bound of the signed distance at `p`, for points bounded once and tested many times
+    /// (the mean shapes a suggestion collides strips around, see
+    /// [`Head::resolve_axis_collision_around`]): the larger of the level set's
+    /// [`LevelSet::cell_lower_bound`] (tight near the surface) and the bound from exact distances
+    /// on a coarse grid (tight far from it; the grid is made the first time, about 0.1 s), and
+    /// within two cells of the surface, where a clearance feels the difference, at least the exact
+    /// distance (a tree search). `−∞` near and under the neck cut and for a non-finite `p`, as the
+    /// level set's bound: above the cut, the head continued under it (see [`LevelSet`]) is no
+    /// nearer than the mesh.
+    pub fn distance_lower_bound(&self, p: Vec3) -> f32 {
+        let fine = self.level_set.cell_lower_bound(p);
+        if fine == f32::NEG_INFINITY {
+            return fine;
+        }
+        let coarse = self
+            .coarse
+            .get_or_init(|| CoarseDistances::new(self))
+            .lower_bound(p);
+        let bound = fine.max(coarse);
+        if bound < 2.0 * self.level_set.cell() {
+            // `max` keeps `bound` if the search finds nothing (NaN).
+            bound.max(self.signed_distance_exact(p))
+        } else {
+            bound
+        }
     }
 
     /// Whether `p` lies inside the head: the level set decides far from the surface and below the
@@ -661,35 +773,62 @@ impl Head {
     /// for it: the prefetches' address arithmetic with nothing to hide.
     #[inline(always)]
     pub(crate) fn resolve_axis_collision_body(&self, axis: &mut [Vec3], clearance: f32) -> usize {
-        let mut inside = 0usize;
-        // The last sample known clear, and the square of how far from it others are clear too.
-        let mut anchor = Vec3::ZERO;
-        let mut clear_radius_squared = -1.0f32;
-        // Samples left for the near-surface test, in order (resolved when the buffer fills and at
-        // the end).
-        let mut near = [0usize; 32];
-        let mut n_near = 0usize;
+        let mut walk = CollisionWalk::new();
         for i in 1..axis.len() {
-            let p = axis[i];
-            if (p - anchor).length_squared() <= clear_radius_squared {
-                continue;
-            }
-            let bound = self.level_set.lower_bound(p);
-            if bound >= clearance {
-                anchor = p;
-                let slack = bound - clearance;
-                clear_radius_squared = slack * slack;
-                continue;
-            }
-            self.level_set.prefetch_sample(p);
-            near[n_near] = i;
-            n_near += 1;
-            if n_near == near.len() {
-                inside += self.resolve_samples_near(axis, &near, clearance);
-                n_near = 0;
-            }
+            walk.visit(self, axis, i, clearance);
         }
-        inside + self.resolve_samples_near(axis, &near[..n_near], clearance)
+        walk.finish(self, axis, clearance)
+    }
+
+    /// [`Head::resolve_axis_collision`] of a strip axis that lies near a reference axis whose
+    /// reach is known: sample `i` is clear, whatever its own bound, where it lies within
+    /// `√reach_squared[i]` of `reference[i]` (the field is 1-Lipschitz). With `reach_squared[i]`
+    /// the square of the reference sample's lower bound less `clearance` (negative where that is
+    /// not positive) the samples it clears are clear, as the walk's anchors clear them; the walk
+    /// goes on over the rest as [`Head::resolve_axis_collision`] would. The samples near their
+    /// reference are found first, all together (one test each, without branches); the walk then
+    /// visits only the others, and its anchors come only from those.
+    ///
+    /// A suggestion passes each strip's mean shape over its style's models, with reaches made once
+    /// per style (`suggest::Engine`, from [`Head::distance_lower_bound`]): a blended and deformed
+    /// strip stays near its mean shape, and 34 k of the 58 k samples of a 2,000-strip suggestion
+    /// without accepted hair are cleared so, which leaves the walk 17.5 k bounds to read instead of
+    /// 34.5 k and 5.1 k near-surface tests instead of 7.3 k (session 29; fit + meshes −12 % at the
+    /// median, alternated in one process, the same digests).
+    pub fn resolve_axis_collision_around(
+        &self,
+        axis: &mut Axis,
+        clearance: f32,
+        reference: &Axis,
+        reach_squared: &[f32; N_SAMPLES],
+    ) -> usize {
+        resolve_axis_collision_around_dispatch(self, axis, clearance, reference, reach_squared)
+    }
+
+    /// [`Head::resolve_axis_collision_around`]'s work, baseline code where it is called directly.
+    #[inline(always)]
+    pub(crate) fn resolve_axis_collision_around_body(
+        &self,
+        axis: &mut Axis,
+        clearance: f32,
+        reference: &Axis,
+        reach_squared: &[f32; N_SAMPLES],
+    ) -> usize {
+        const _: () = assert!(N_SAMPLES <= 32, "one bit per sample");
+        // Bit i: sample i is not within reach of its reference (a NaN distance is not within).
+        let mut todo = 0u32;
+        for (i, ((p, r), reach)) in axis.iter().zip(reference).zip(reach_squared).enumerate() {
+            todo |= u32::from(!((*p - *r).length_squared() <= *reach)) << i;
+        }
+        // The root is never moved.
+        todo &= !1;
+        let mut walk = CollisionWalk::new();
+        while todo != 0 {
+            let i = todo.trailing_zeros() as usize;
+            todo &= todo - 1;
+            walk.visit(self, axis, i, clearance);
+        }
+        walk.finish(self, axis, clearance)
     }
 
     /// [`Head::resolve_collision_near`] of the samples of `axis` at `indices`; how many are still
@@ -797,6 +936,76 @@ crate::cpu::avx2_copy! {
         axis: &mut [Vec3],
         clearance: f32,
     ) -> usize = Head::resolve_axis_collision_body;
+}
+
+crate::cpu::avx2_copy! {
+    /// [`Head::resolve_axis_collision_around_body`], compiled for AVX2 where the CPU has it.
+    pub(crate) fn resolve_axis_collision_around_dispatch(
+        head: &Head,
+        axis: &mut Axis,
+        clearance: f32,
+        reference: &Axis,
+        reach_squared: &[f32; N_SAMPLES],
+    ) -> usize = Head::resolve_axis_collision_around_body;
+}
+
+/// The collision walk's state along one axis (see [`Head::resolve_axis_collision_body`]): the
+/// samples it visits, in order, are skipped when the last clear sample's bound covers them, cleared
+/// by their own bound (and become the anchor) or kept for the near-surface test, which runs when
+/// 32 are kept and at the end.
+struct CollisionWalk {
+    /// The last sample known clear, and the square of how far from it others are clear too.
+    anchor: Vec3,
+    clear_radius_squared: f32,
+    /// Samples left for the near-surface test, in order.
+    near: [usize; 32],
+    n_near: usize,
+    /// Samples still inside after the near-surface tests run so far.
+    inside: usize,
+}
+
+impl CollisionWalk {
+    #[inline(always)]
+    fn new() -> Self {
+        Self {
+            anchor: Vec3::ZERO,
+            clear_radius_squared: -1.0,
+            near: [0; 32],
+            n_near: 0,
+            inside: 0,
+        }
+    }
+
+    /// Visits sample `i` of `axis`.
+    #[inline(always)]
+    fn visit(&mut self, head: &Head, axis: &mut [Vec3], i: usize, clearance: f32) {
+        let Some(&p) = axis.get(i) else {
+            return;
+        };
+        if (p - self.anchor).length_squared() <= self.clear_radius_squared {
+            return;
+        }
+        let bound = head.level_set.lower_bound(p);
+        if bound >= clearance {
+            self.anchor = p;
+            let slack = bound - clearance;
+            self.clear_radius_squared = slack * slack;
+            return;
+        }
+        head.level_set.prefetch_sample(p);
+        self.near[self.n_near] = i;
+        self.n_near += 1;
+        if self.n_near == self.near.len() {
+            self.inside += head.resolve_samples_near(axis, &self.near, clearance);
+            self.n_near = 0;
+        }
+    }
+
+    /// Resolves the samples left; how many samples of the axis are still inside.
+    #[inline(always)]
+    fn finish(self, head: &Head, axis: &mut [Vec3], clearance: f32) -> usize {
+        self.inside + head.resolve_samples_near(axis, &self.near[..self.n_near], clearance)
+    }
 }
 
 /// A uniform hash grid of points for minimum-distance checks (a sorted map: deterministic, no hashing).
@@ -916,6 +1125,55 @@ mod tests {
     fn head() -> &'static Head {
         static HEAD: OnceLock<Head> = OnceLock::new();
         HEAD.get_or_init(|| Head::hm08().expect("hm08 loads"))
+    }
+
+    /// The bounds a suggestion collides strips around are bounds: at 20,000 random points
+    /// outside the head above the neck cut, at most the exact distance; the level set's propagated
+    /// distances are not, where they are propagated), and far from the surface the coarse grid's
+    /// exact distances keep most of them within a few cells of the distance.
+    #[test]
+    fn distance_lower_bounds_are_bounds() {
+        let h = head();
+        let ls = h.level_set();
+        let (origin, cell) = (ls.origin(), ls.cell());
+        let dims = ls.dims();
+        let upper = origin + Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32) * cell;
+        let mut rng = SplitMix64::new(5);
+        let (mut n, mut far, mut tight_far) = (0, 0, 0);
+        while n < 20_000 {
+            // Also a little outside the grid.
+            let p = Vec3::new(
+                rng.range(origin.x - 0.2, upper.x + 0.2),
+                rng.range(origin.y + 4.0 * cell, upper.y + 0.2),
+                rng.range(origin.z - 0.2, upper.z + 0.2),
+            );
+            let exact = h.signed_distance_exact(p);
+            if !(exact > 0.0) || h.is_inside(p) {
+                continue;
+            }
+            n += 1;
+            let bound = h.distance_lower_bound(p);
+            assert!(bound <= exact + 1e-5, "{p}: bound {bound}, exact {exact}");
+            assert!(ls.cell_lower_bound(p) <= exact + 1e-5, "{p}");
+            let in_grid = p.cmpge(origin).all() && p.cmple(upper - Vec3::splat(cell)).all();
+            if exact > 10.0 * cell && in_grid {
+                far += 1;
+                // The coarse cell is four cells: its nearest corner is at most 3.5 cells away,
+                // which costs the bound at most twice that.
+                tight_far += usize::from(bound >= exact - 7.0 * cell);
+            }
+        }
+        assert!(far > 1000, "{far}");
+        assert!(
+            tight_far * 20 > far * 19,
+            "{tight_far} of {far} far bounds within 7 cells"
+        );
+        assert_eq!(h.distance_lower_bound(Vec3::NAN), f32::NEG_INFINITY);
+        assert_eq!(
+            h.distance_lower_bound(origin + Vec3::new(0.5, cell, 0.5)),
+            f32::NEG_INFINITY,
+            "near the neck cut"
+        );
     }
 
     #[test]

@@ -141,6 +141,11 @@ fn bounds(surface: &impl SignedSurface) -> (Vec3, Vec3) {
     (lo, hi)
 }
 
+/// Width of the band around the surface, in cells, in which [`LevelSet::build`] measures every
+/// node's distance exactly: a node off the band lies at least this far from the surface, and its
+/// distance is propagated from its neighbours' nearest points, which can overstate it.
+const BAND_CELLS: f32 = 2.0;
+
 /// Offsets of a cell's eight corners from its lowest node.
 const CORNERS: [(usize, usize, usize); 8] = [
     (0, 0, 0),
@@ -167,7 +172,7 @@ impl LevelSet {
             |i: usize, j: usize, k: usize| origin + Vec3::new(i as f32, j as f32, k as f32) * cell;
 
         // Pass 1: exact distances in a band of two cells around every triangle.
-        let band = 2.0 * cell;
+        let band = BAND_CELLS * cell;
         let mut best = vec![f32::INFINITY; n_nodes];
         let mut nearest = vec![Vec3::ZERO; n_nodes];
         let mut sign = vec![1.0f32; n_nodes];
@@ -650,6 +655,39 @@ impl LevelSet {
         // Both are lower bounds: the field is 1-Lipschitz and the code is at most the node's
         // distance; the head lies inside the grid.
         (d - p.distance(node)).max(out.length())
+    }
+
+    /// A lower bound of the signed distance at `p`, for points bounded once and tested many
+    /// times (see `Head::distance_lower_bound`): the largest, over the eight nodes of `p`'s cell,
+    /// of the node's distance less `p`'s distance to it, where a node's distance counts as
+    /// measured only in the band of exact distances ([`BAND_CELLS`] around the surface). Off the
+    /// band it is propagated from the neighbours' nearest points, which can overstate it (by up to
+    /// a cell at 0.2 % of the points outside the head, measured against the exact distance in
+    /// session 29), so a node there counts as the band's width, which it is at least (a nearer
+    /// triangle would have put it on the band). Outside the grid, at least `p`'s distance to it.
+    /// `−∞` near and under the neck cut (and for a non-finite `p`), as [`LevelSet::lower_bound`].
+    pub fn cell_lower_bound(&self, p: Vec3) -> f32 {
+        if !p.is_finite() || p.y < self.origin.y + 4.0 * self.cell {
+            return f32::NEG_INFINITY;
+        }
+        let clamped = p.clamp(self.origin, self.upper);
+        let (_, i0, base) = self.cell_of(clamped);
+        let nx = self.dims[0];
+        let nxy = nx * self.dims[1];
+        let band = BAND_CELLS * self.cell;
+        let out = (p - clamped).length();
+        let mut best = if out > 0.0 { out } else { f32::NEG_INFINITY };
+        for (di, dj, dk) in CORNERS {
+            let node = self.origin
+                + Vec3::new(
+                    (i0[0] + di) as f32,
+                    (i0[1] + dj) as f32,
+                    (i0[2] + dk) as f32,
+                ) * self.cell;
+            let d = self.distance[base + di + nx * dj + nxy * dk].min(band);
+            best = best.max(d - p.distance(node));
+        }
+        best
     }
 
     /// Asks the CPU to bring in the cache lines the trilinear sample at `p` reads (the four rows of

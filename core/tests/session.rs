@@ -221,20 +221,37 @@ fn accepted_geometry_that_differs_is_an_error_naming_the_op() {
     }
     let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("old database");
     assert!(err.to_string().contains("--trust-log"), "{err}");
-    // Another engine version: recompute refuses before recomputing, and says how to open it.
+    // Another engine version: recompute still recomputes, and the same geometry replays (an
+    // engine change need not change every accept); when it differs, the error names both versions
+    // and how to open the log.
     if let OpBody::Accept(a) = &mut ops[k].body {
         a.database = engine().1.clone();
         assert_eq!(a.engine, Some(ENGINE_VERSION), "accepts record the engine");
         a.engine = Some(ENGINE_VERSION + 1);
     }
+    let other_engine: Vec<Op> = ops[..=k].to_vec();
+    let folded = Folder::fold(ctx(ReplayMode::Recompute), &other_engine).expect("same geometry");
+    assert!(folded.stats().recomputed_accepts >= 1);
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] += 40;
+        a.geometry_hash = a.geometry.digest_hex();
+    }
     let err = Folder::fold(ctx(ReplayMode::Recompute), &ops).expect_err("another engine");
     let text = err.to_string();
     assert!(
-        text.contains(&format!("engine version {}", ENGINE_VERSION + 1))
+        text.contains("replay differs")
+            && text.contains(&format!(
+                "engine version {}, this build has {ENGINE_VERSION}",
+                ENGINE_VERSION + 1
+            ))
             && text.contains("--trust-log"),
         "{text}"
     );
     assert!(Folder::fold(ctx(ReplayMode::TrustLog), &ops).is_ok());
+    if let OpBody::Accept(a) = &mut ops[k].body {
+        a.geometry.strips[0].root[1] -= 40;
+        a.geometry_hash = a.geometry.digest_hex();
+    }
     // An accept without an engine version (schema 1) is recomputed; when it differs, the error
     // names the likely cause.
     if let OpBody::Accept(a) = &mut ops[k].body {

@@ -474,3 +474,113 @@ fn issue_unbounded_blend_scale_made_loops() {
         "a suggested strip is {worst:.2} times longer than its longest model"
     );
 }
+
+/// The collision pass of a suggestion clears the samples near their strip's mean shape without
+/// reading the field (`Head::resolve_axis_collision_around`, reaches from
+/// `Head::distance_lower_bound`): the samples it clears so are clear of the head, nothing it
+/// returns is inside, it agrees with the plain walk (`Head::resolve_axis_collision`) on every
+/// sample but a handful, and it leaves no more samples within the clearance than the walk does. Axes: every model of every fourth strip of four styles, as they are and
+/// pulled 10 % and 25 % toward the head's centre (so that many samples lie inside), with noise.
+#[test]
+fn collision_around_mean_shapes_clears_only_clear_samples() {
+    let (head, db) = world();
+    let engine = Engine::new(head, db, SuggestConfig::default());
+    let centre = head.frame().center;
+    // The distance to the head: exact, and under the neck cut (where the mesh is open and the
+    // head continues as its bottom cross-section) the level set's.
+    let distance = |p: Vec3| {
+        if head.level_set().is_below(p) {
+            head.level_set().signed_distance(p)
+        } else {
+            head.signed_distance_exact(p)
+        }
+    };
+    let mut rng = SplitMix64::new(29);
+    let (mut samples, mut cleared, mut differ, mut moved) = (0usize, 0usize, 0usize, 0usize);
+    let (mut walk_close, mut around_close) = (0usize, 0usize);
+    for style_id in [
+        "scalp-long-middle",
+        "scalp-short-afro",
+        "beard-full",
+        "eyebrow-thick",
+    ] {
+        let index = db
+            .styles
+            .iter()
+            .position(|s| s.id == style_id)
+            .expect("style");
+        let style = &db.styles[index];
+        let prepared = &engine.index.styles[index];
+        for (j, info) in style.strips.iter().enumerate().step_by(4) {
+            let mean = &prepared.means[j];
+            let reach: [f32; N_SAMPLES] = std::array::from_fn(|k| {
+                let r = head.distance_lower_bound(mean[k]) - info.clearance;
+                if r > 0.0 { r * r } else { -1.0 }
+            });
+            for model in &style.models {
+                for pull in [0.0, 0.1, 0.25] {
+                    let axis: [Vec3; N_SAMPLES] = std::array::from_fn(|k| {
+                        let p = model[j][k].lerp(centre, pull);
+                        if k == 0 {
+                            p
+                        } else {
+                            p + Vec3::new(
+                                rng.range(-0.003, 0.003),
+                                rng.range(-0.003, 0.003),
+                                rng.range(-0.003, 0.003),
+                            )
+                        }
+                    });
+                    let (mut around, mut walked) = (axis, axis);
+                    head.resolve_axis_collision_around(&mut around, info.clearance, mean, &reach);
+                    head.resolve_axis_collision(&mut walked, info.clearance);
+                    for k in 1..N_SAMPLES {
+                        samples += 1;
+                        let near_mean = (axis[k] - mean[k]).length_squared() <= reach[k];
+                        if near_mean {
+                            cleared += 1;
+                            assert_eq!(around[k], axis[k], "{style_id} strip {j}: moved");
+                            let d = distance(axis[k]);
+                            assert!(
+                                d >= info.clearance - 1e-5,
+                                "{style_id} strip {j} sample {k}: cleared at {d}, clearance {}",
+                                info.clearance
+                            );
+                        }
+                        moved += usize::from(around[k] != axis[k]);
+                        // Left where they are although within the clearance (the level set's
+                        // approximations near the surface), by each.
+                        let close = distance(axis[k]) < info.clearance - 1e-5;
+                        walk_close += usize::from(close && walked[k] == axis[k]);
+                        around_close += usize::from(close && around[k] == axis[k]);
+                        differ += usize::from(around[k] != walked[k]);
+                        assert!(
+                            !head.is_inside(around[k]),
+                            "{style_id} strip {j} sample {k}: inside"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    println!(
+        "{samples} samples: {cleared} cleared near the mean shapes, {moved} moved, {differ} differ \
+         from the walk; left within the clearance: {around_close} (the walk: {walk_close})"
+    );
+    assert!(
+        cleared * 4 > samples,
+        "only {cleared} of {samples} cleared near the mean"
+    );
+    assert!(
+        moved * 20 > samples,
+        "only {moved} of {samples} needed pushing out"
+    );
+    assert!(
+        differ * 5_000 <= samples,
+        "{differ} of {samples} differ from the walk"
+    );
+    assert!(
+        around_close <= walk_close,
+        "{around_close} samples left within the clearance, the walk leaves {walk_close}"
+    );
+}

@@ -40,7 +40,9 @@ pub const DEFORM_MIN_WEIGHT: f32 = 1e-3;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ReplayMode {
     /// Recompute every accepted suggestion from its recorded inputs and check it against the
-    /// recorded geometry hash (regression tests, `replay`).
+    /// recorded geometry hash (regression tests, `replay`). An accept of another database is an
+    /// error at once; one of another engine version is recomputed too (an engine change need not
+    /// change every accept), and when it differs the error names both versions.
     Recompute,
     /// Use the geometry the accept recorded (after an upgrade of the database or the network).
     TrustLog,
@@ -542,36 +544,30 @@ impl<'a> Folder<'a> {
                         ),
                     ));
                 }
-                if let Some(engine) = accept.engine
-                    && engine != ENGINE_VERSION
-                {
-                    return Err(op_error(
-                        &self.ops[i],
-                        format!(
-                            "was accepted with suggestion engine version {engine}, this build has \
-                             {ENGINE_VERSION}: replay with --trust-log to use the stored geometry"
-                        ),
-                    ));
-                }
                 let guides = self.accept_guides(i, accept)?;
                 self.stats.recomputed_accepts += 1;
                 let recomputed = recompute_accept(self.ctx.engine, &guides, accept)
                     .map_err(|e| op_error(&self.ops[i], e.to_string()))?;
                 let hash = recomputed.digest_hex();
                 if hash != accept.geometry_hash {
-                    // An accept of schema 1 did not record its engine: an older engine is the
-                    // likely cause, and the stored geometry is still there.
-                    let unversioned = if accept.engine.is_none() {
-                        "; the accept predates recorded engine versions, so it may come from an \
-                         older engine: --trust-log uses the stored geometry"
-                    } else {
-                        ""
+                    // Another engine's arithmetic is the likely cause (an accept of schema 1
+                    // did not record its engine, so it may be an older one), and the stored
+                    // geometry is still there.
+                    let cause = match accept.engine {
+                        Some(engine) if engine != ENGINE_VERSION => format!(
+                            "; it was accepted with suggestion engine version {engine}, this build \
+                             has {ENGINE_VERSION}: --trust-log uses the stored geometry"
+                        ),
+                        Some(_) => String::new(),
+                        None => "; the accept predates recorded engine versions, so it may come \
+                                 from an older engine: --trust-log uses the stored geometry"
+                            .to_string(),
                     };
                     return Err(op_error(
                         &self.ops[i],
                         format!(
                             "the recomputed suggestion (style {}, {} strips) hashes to {}, the accepted \
-                             geometry to {}: replay differs from what was accepted{unversioned}",
+                             geometry to {}: replay differs from what was accepted{cause}",
                             accept.style,
                             accept.strips.len(),
                             short(&hash),

@@ -418,6 +418,12 @@ impl PreparedStyle {
         blend_strip_dispatch(self, style, position, root, c)
     }
 
+    /// The mean shapes in [`PreparedStyle::order`] (the blend table's copy, which blending each
+    /// strip has just read), made from `style` the first time as the table is.
+    pub(crate) fn ordered_means(&self, style: &Style) -> &[Axis] {
+        &self.blend_table(style).means
+    }
+
     /// The blend table, made from `style` the first time.
     fn blend_table(&self, style: &Style) -> &BlendTable {
         self.blend_table

@@ -32,12 +32,19 @@ pub use index::DbIndex;
 use std::sync::{Arc, OnceLock};
 
 /// Version of the suggestion engine's arithmetic, recorded in every accept
-/// ([`crate::session::op::Accept::engine`]). Raise it with any change that alters a suggestion's
-/// output (a strip's bits) for the same head, database, classifier and guides — a new iteration
-/// count, a tighter collision bound, a different summation order — so that replaying a log
-/// accepted with another engine says so, instead of only reporting that the recomputed geometry
-/// differs. Changes that keep every bit (the prefetches and bricks of session 27, say) keep it.
-pub const ENGINE_VERSION: u32 = 1;
+/// ([`crate::session::op::Accept::engine`]). Raise it with any change that can alter a
+/// suggestion's output (a strip's bits) for the same head, database, classifier and guides — a new
+/// iteration count, a tighter collision bound, a different summation order — so that a replay whose
+/// recomputed geometry differs from an accept's can say that another engine made it. Changes that
+/// keep every bit (the prefetches and bricks of session 27, say) keep it.
+///
+/// - 1: the engine until session 28.
+/// - 2: the collision pass also clears samples near their strip's mean shape
+///   ([`Head::resolve_axis_collision_around`]). Such a sample is clear of the head, but version 1
+///   could have sent it to the near-surface test, whose trilinear field can still move a clear
+///   sample by a little; and the walk's anchors differ. No output changed on the replay fixtures,
+///   the benchmarks' styles or the tests: the same digests.
+pub const ENGINE_VERSION: u32 = 2;
 
 /// Frames the last [`FRAME_LANES`] strips of `strips` together, in place (their axes are set, their
 /// frames not yet); `positions` are theirs in `infos` (the prepared style's strips in processing
@@ -182,6 +189,9 @@ pub struct Engine<'a> {
     /// The mesh topology of as many strips as the largest style has, `config.n_cross` across:
     /// made the first time a suggestion is meshed ([`Engine::strip_mesh`]), then shared.
     topology: OnceLock<Arc<StripTopology>>,
+    /// Per style, made the first time it is fitted: the squared clear reach of every sample of
+    /// every mean shape, in processing order (see [`Engine::clear_reach`]).
+    clear_reach: Vec<OnceLock<Vec<[f32; N_SAMPLES]>>>,
 }
 
 impl<'a> Engine<'a> {
@@ -192,7 +202,39 @@ impl<'a> Engine<'a> {
             index: DbIndex::new(db),
             config,
             topology: OnceLock::new(),
+            clear_reach: db.styles.iter().map(|_| OnceLock::new()).collect(),
         }
+    }
+
+    /// For the style at `style_index` (`style` and `prepared` are it), per strip in processing
+    /// order and per sample, the square of how far from the sample of the strip's mean shape a
+    /// sample is clear of the head by the strip's clearance ([`Head::distance_lower_bound`] there,
+    /// less the clearance; −1 where that is not positive): what
+    /// [`Head::resolve_axis_collision_around`] takes. Made the first time the style is fitted
+    /// (60,000 bounds for 2,000 strips, 10,000 of them exact distances: about 50 ms, and the
+    /// head's coarse grid of exact distances the first time any style is, about 0.1 s), then kept.
+    pub(crate) fn clear_reach(
+        &self,
+        style_index: usize,
+        style: &Style,
+        prepared: &index::PreparedStyle,
+    ) -> &[[f32; N_SAMPLES]] {
+        let Some(slot) = self.clear_reach.get(style_index) else {
+            return &[];
+        };
+        slot.get_or_init(|| {
+            prepared
+                .ordered_means(style)
+                .iter()
+                .zip(&prepared.ordered_strips)
+                .map(|(mean, info)| {
+                    mean.map(|b| {
+                        let reach = self.head.distance_lower_bound(b) - info.clearance;
+                        if reach > 0.0 { reach * reach } else { -1.0 }
+                    })
+                })
+                .collect()
+        })
     }
 
     /// The meshes of a suggestion's strips, `config.n_cross` vertices across, with the texture
@@ -465,6 +507,8 @@ impl<'a> Engine<'a> {
         // `index::PreparedStyle::order`), which is the order of the suggested strips; `p` is the
         // position in that order, `j` the strip's index in the style.
         let infos = &prepared.ordered_strips;
+        let means = prepared.ordered_means(style);
+        let reach = self.clear_reach(style_index, style, prepared);
         for (p, &j) in prepared.order.iter().enumerate() {
             let j = j as usize;
             let key = &key_of[p];
@@ -534,7 +578,13 @@ impl<'a> Engine<'a> {
             if !keep && key.is_none() {
                 continue;
             }
-            inside_head += self.head.resolve_axis_collision(&mut axis, info.clearance);
+            inside_head += match (means.get(p), reach.get(p)) {
+                (Some(mean), Some(reach)) => {
+                    self.head
+                        .resolve_axis_collision_around(&mut axis, info.clearance, mean, reach)
+                }
+                _ => self.head.resolve_axis_collision(&mut axis, info.clearance),
+            };
             if let Some(k) = *key {
                 resolved_keys[k] = Some(axis);
                 if !keep {
