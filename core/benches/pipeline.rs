@@ -200,7 +200,7 @@ fn benches(c: &mut Criterion) {
     // (`Head::resolve_axis_collision_around`, reaches from `Head::distance_lower_bound`, made
     // before timing as the engine makes them once per style).
     let means = &engine_n.index.styles[style_index].means;
-    let reaches: Vec<[f32; hairbrush_core::strip::N_SAMPLES]> = means
+    let reaches: Vec<[f32; N_SAMPLES]> = means
         .iter()
         .zip(&sized.strips)
         .map(|(mean, info)| {

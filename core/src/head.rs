@@ -818,7 +818,8 @@ impl Head {
         // Bit i: sample i is not within reach of its reference (a NaN distance is not within).
         let mut todo = 0u32;
         for (i, ((p, r), reach)) in axis.iter().zip(reference).zip(reach_squared).enumerate() {
-            todo |= u32::from(!((*p - *r).length_squared() <= *reach)) << i;
+            let within = (*p - *r).length_squared() <= *reach;
+            todo |= u32::from(!within) << i;
         }
         // The root is never moved.
         todo &= !1;
@@ -1148,7 +1149,7 @@ mod tests {
                 rng.range(origin.z - 0.2, upper.z + 0.2),
             );
             let exact = h.signed_distance_exact(p);
-            if !(exact > 0.0) || h.is_inside(p) {
+            if exact.is_nan() || exact <= 0.0 || h.is_inside(p) {
                 continue;
             }
             n += 1;
