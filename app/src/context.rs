@@ -292,6 +292,48 @@ impl DbCache {
         self.store(&self.head_path(), &bytes, "head-");
     }
 
+    fn grid_key(&self) -> [u8; 32] {
+        self.hash_key(b"hairbrush hm08 distance grid cache", &[])
+    }
+
+    /// The file of the default head's coarse distance grid for this build (see
+    /// [`Head::distance_grid_bytes`]).
+    pub fn grid_path(&self) -> PathBuf {
+        let key = hairbrush_core::mesh::hex(&self.grid_key());
+        self.dir.join(format!("grid-hm08-{}.bin", &key[..16]))
+    }
+
+    /// Gives `head` the cached coarse distance grid; `false` when there is none or it is refused
+    /// (said on stderr: the caller makes it and writes it).
+    pub fn read_distance_grid(&self, head: &Head) -> bool {
+        let path = self.grid_path();
+        let Ok(bytes) = std::fs::read(&path) else {
+            return false;
+        };
+        let read = hairbrush_core::db::cache::open(&bytes, &self.grid_key())
+            .and_then(|(_, payload)| head.adopt_distance_grid(payload));
+        match read {
+            Ok(_) => true,
+            Err(e) => {
+                eprintln!(
+                    "note: {} not used ({e}); making the distance grid",
+                    path.display()
+                );
+                false
+            }
+        }
+    }
+
+    /// Writes the default head's coarse distance grid, making it first if need be (about 0.1 s).
+    pub fn write_distance_grid(&self, head: &Head) {
+        let bytes = hairbrush_core::db::cache::seal(
+            &self.grid_key(),
+            &[0; 32],
+            &head.distance_grid_bytes(),
+        );
+        self.store(&self.grid_path(), &bytes, "grid-");
+    }
+
     fn store(&self, path: &Path, bytes: &[u8], prefix: &str) {
         let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
         let ok = std::fs::create_dir_all(&self.dir).is_ok()
@@ -306,7 +348,8 @@ impl DbCache {
 }
 
 /// The default head (MakeHuman hm08), its level set from `cache` when this build wrote it there
-/// (building it is most of a head's cost), else built and written there.
+/// (building it is most of a head's cost), else built and written there; its coarse distance grid
+/// (see [`Head::distance_grid_bytes`]) the same way.
 pub fn load_head(cache: Option<&DbCache>) -> Result<Head> {
     let cached = cache.and_then(DbCache::read_level_set);
     let had = cached.is_some();
@@ -318,6 +361,13 @@ pub fn load_head(cache: Option<&DbCache>) -> Result<Head> {
             eprintln!("note: the cached level set does not fit the head; rebuilt");
         }
         c.write_level_set(head.level_set());
+    }
+    // The coarse distance grid the suggestion engine's collision bounds read (made on first use
+    // otherwise, in the first suggestion): from the cache, or made once for this build and kept.
+    if let Some(c) = cache
+        && (!reused || !c.read_distance_grid(&head))
+    {
+        c.write_distance_grid(&head);
     }
     Ok(head)
 }

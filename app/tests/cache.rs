@@ -1,5 +1,6 @@
-//! The database cache: a command reads back what an earlier one generated, gets the same database
-//! bit for bit (and so the same suggestion), and never uses a cut or altered file; old files go.
+//! The database cache: a command reads back what an earlier one generated (the database, the
+//! head's level set and coarse distance grid), gets the same database bit for bit (and so the same
+//! suggestion), and never uses a cut or altered file; old files go.
 
 use hairbrush_app::context::{DbCache, World};
 use hairbrush_core::db::DEFAULT_SEED;
@@ -39,10 +40,14 @@ fn a_second_command_reads_the_database_back_and_suggests_the_same() {
     let names: Vec<String> = files.iter().filter_map(name).collect();
     assert_eq!(
         names.len(),
-        2,
-        "the database and the head's level set: {names:?}"
+        3,
+        "the database, the head's coarse distance grid and its level set: {names:?}"
     );
-    assert!(names[0].starts_with("db-2019-") && names[1].starts_with("head-hm08-"));
+    assert!(
+        names[0].starts_with("db-2019-")
+            && names[1].starts_with("grid-hm08-")
+            && names[2].starts_with("head-hm08-")
+    );
     let (second, stderr) = suggest(&dir);
     assert_eq!(first["mesh_hash"], second["mesh_hash"]);
     assert_eq!(first["style"], second["style"]);
@@ -96,7 +101,14 @@ fn the_cached_world_equals_the_generated_one_and_old_files_are_pruned() {
     assert_eq!(files.len(), DbCache::KEEP, "{files:?}");
     assert!(files.contains(&path));
     assert!(cache.head_path().exists());
+    assert!(cache.grid_path().exists());
+    assert!(generated.head.has_distance_grid());
     let cached = World::load_from(DEFAULT_SEED, Some(2), Some(&cache)).expect("read back");
+    assert!(cached.head.has_distance_grid(), "the grid is read back");
+    assert_eq!(
+        cached.head.distance_grid_bytes(),
+        generated.head.distance_grid_bytes()
+    );
     assert_eq!(cached.db_cached.as_deref(), Some(path.as_path()));
     assert!(cached.db == generated.db, "the cached database differs");
     assert_eq!(cached.digest(), generated.digest());

@@ -290,11 +290,7 @@ impl CoarseDistances {
 
     fn new(head: &Head) -> Self {
         let level_set = &head.level_set;
-        let cell = level_set.cell() * Self::FACTOR as f32;
-        let origin = level_set.origin();
-        let dims = level_set
-            .dims()
-            .map(|n| n.saturating_sub(1).div_ceil(Self::FACTOR) + 1);
+        let (origin, cell, dims) = Self::grid_of(head);
         let mut distance = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
         for k in 0..dims[2] {
             for j in 0..dims[1] {
@@ -315,6 +311,73 @@ impl CoarseDistances {
             dims,
             distance,
         }
+    }
+
+    /// The grid `new` lays over `head`: origin, spacing, node counts.
+    fn grid_of(head: &Head) -> (Vec3, f32, [usize; 3]) {
+        let level_set = &head.level_set;
+        (
+            level_set.origin(),
+            level_set.cell() * Self::FACTOR as f32,
+            level_set
+                .dims()
+                .map(|n| n.saturating_sub(1).div_ceil(Self::FACTOR) + 1),
+        )
+    }
+
+    /// The grid as bytes (little-endian: origin, spacing, node counts, distances).
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(28 + 4 * self.distance.len());
+        for x in self.origin.to_array() {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
+        out.extend_from_slice(&self.cell.to_le_bytes());
+        for n in self.dims {
+            out.extend_from_slice(&(n as u32).to_le_bytes());
+        }
+        for d in &self.distance {
+            out.extend_from_slice(&d.to_le_bytes());
+        }
+        out
+    }
+
+    /// The grid `to_bytes` wrote for `head`: the same origin, spacing and node counts bit for bit,
+    /// and every distance positive and finite or `−∞`.
+    fn from_bytes(head: &Head, bytes: &[u8]) -> Result<Self> {
+        let bad = |why: &str| CoreError::Decode(format!("distance grid: {why}"));
+        let (origin, cell, dims) = Self::grid_of(head);
+        let words: Vec<u32> = bytes
+            .chunks(4)
+            .map(|w| <[u8; 4]>::try_from(w).map(u32::from_le_bytes))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| bad("cut short"))?;
+        let n = dims[0] * dims[1] * dims[2];
+        if words.len() != 7 + n {
+            return Err(bad("its size does not match this head's grid"));
+        }
+        let header: Vec<u32> = origin
+            .to_array()
+            .iter()
+            .chain([cell].iter())
+            .map(|x| x.to_bits())
+            .chain(dims.iter().map(|&d| d as u32))
+            .collect();
+        if words[..7] != header[..] {
+            return Err(bad("made for another grid"));
+        }
+        let distance: Vec<f32> = words[7..].iter().map(|&w| f32::from_bits(w)).collect();
+        if let Some(d) = distance
+            .iter()
+            .find(|d| !(d.is_finite() && **d > 0.0) && **d != f32::NEG_INFINITY)
+        {
+            return Err(bad(&format!("a node's distance is {d}")));
+        }
+        Ok(Self {
+            origin,
+            cell,
+            dims,
+            distance,
+        })
     }
 
     /// The largest, over the eight nodes of `p`'s cell (the nearest cell for a `p` outside the
@@ -602,6 +665,32 @@ impl Head {
         self.surface_point(&self.tree, p)
             .map(|(_, d)| d)
             .unwrap_or(f32::NAN)
+    }
+
+    /// The coarse grid of exact distances behind [`Head::distance_lower_bound`] as bytes, made
+    /// first if it is not yet (about 0.1 s), for a cache: [`Head::adopt_distance_grid`] takes
+    /// them back.
+    pub fn distance_grid_bytes(&self) -> Vec<u8> {
+        self.coarse
+            .get_or_init(|| CoarseDistances::new(self))
+            .to_bytes()
+    }
+
+    /// Whether the coarse grid of [`Head::distance_grid_bytes`] is made or adopted yet.
+    pub fn has_distance_grid(&self) -> bool {
+        self.coarse.get().is_some()
+    }
+
+    /// Takes the coarse grid [`Head::distance_grid_bytes`] wrote for this head (a cache's copy),
+    /// instead of making it: `Ok(true)` when taken, `Ok(false)` when the head has one already,
+    /// and an error for bytes of another grid, cut short or holding a distance no grid has (the
+    /// head then makes its own when it needs it).
+    pub fn adopt_distance_grid(&self, bytes: &[u8]) -> Result<bool> {
+        if self.has_distance_grid() {
+            return Ok(false);
+        }
+        let grid = CoarseDistances::from_bytes(self, bytes)?;
+        Ok(self.coarse.set(grid).is_ok())
     }
 
     /// A lower bound of the signed distance at `p`, for points bounded once and tested many times
@@ -1175,6 +1264,49 @@ mod tests {
             f32::NEG_INFINITY,
             "near the neck cut"
         );
+    }
+
+    /// The coarse distance grid goes through bytes and back the same, a fresh head takes it
+    /// instead of making its own, and bytes cut short, of another grid or with a NaN are refused.
+    #[test]
+    fn distance_grids_round_trip_through_bytes() {
+        let h = head();
+        let bytes = h.distance_grid_bytes();
+        let mut fresh = h.clone();
+        fresh.coarse = OnceLock::new();
+        assert!(!fresh.has_distance_grid());
+        assert!(
+            fresh
+                .adopt_distance_grid(&bytes[..bytes.len() - 4])
+                .is_err()
+        );
+        let mut other = bytes.clone();
+        other[12..16].copy_from_slice(&1.0f32.to_le_bytes());
+        assert!(fresh.adopt_distance_grid(&other).is_err());
+        let mut nan = bytes.clone();
+        let last = nan.len() - 4;
+        nan[last..].copy_from_slice(&f32::NAN.to_le_bytes());
+        let err = fresh.adopt_distance_grid(&nan).expect_err("a NaN");
+        assert!(err.to_string().contains("NaN"), "{err}");
+        assert!(!fresh.has_distance_grid());
+        assert!(fresh.adopt_distance_grid(&bytes).expect("adopts"));
+        assert!(!fresh.adopt_distance_grid(&bytes).expect("has one"));
+        assert_eq!(fresh.distance_grid_bytes(), bytes);
+        let mut rng = SplitMix64::new(9);
+        let centre = h.frame().center;
+        for _ in 0..2_000 {
+            let p = centre
+                + Vec3::new(
+                    rng.range(-2.0, 2.0),
+                    rng.range(-1.5, 2.0),
+                    rng.range(-2.0, 2.0),
+                );
+            assert_eq!(
+                fresh.distance_lower_bound(p).to_bits(),
+                h.distance_lower_bound(p).to_bits(),
+                "{p}"
+            );
+        }
     }
 
     #[test]
