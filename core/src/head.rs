@@ -7,7 +7,7 @@
 
 use crate::error::{CoreError, Result};
 use crate::geom::{Feature, closest_point_triangle};
-use crate::levelset::{LevelSet, SignedSurface};
+use crate::levelset::{CORNERS, LevelSet, SignedSurface};
 use crate::mesh::Mesh;
 use crate::obj::ObjMesh;
 use crate::rng::SplitMix64;
@@ -393,16 +393,7 @@ impl CoarseDistances {
             (local.z as usize).min(self.dims[2] - 2),
         ];
         let mut best = f32::NEG_INFINITY;
-        for (di, dj, dk) in [
-            (0, 0, 0),
-            (1, 0, 0),
-            (0, 1, 0),
-            (1, 1, 0),
-            (0, 0, 1),
-            (1, 0, 1),
-            (0, 1, 1),
-            (1, 1, 1),
-        ] {
+        for (di, dj, dk) in CORNERS {
             let (i, j, k) = (i0[0] + di, i0[1] + dj, i0[2] + dk);
             let node = self.origin + Vec3::new(i as f32, j as f32, k as f32) * self.cell;
             let d = self.distance[i + self.dims[0] * (j + self.dims[1] * k)];

@@ -147,7 +147,7 @@ fn bounds(surface: &impl SignedSurface) -> (Vec3, Vec3) {
 const BAND_CELLS: f32 = 2.0;
 
 /// Offsets of a cell's eight corners from its lowest node.
-const CORNERS: [(usize, usize, usize); 8] = [
+pub(crate) const CORNERS: [(usize, usize, usize); 8] = [
     (0, 0, 0),
     (1, 0, 0),
     (0, 1, 0),
