@@ -211,7 +211,7 @@ impl<'a> Engine<'a> {
     /// sample is clear of the head by the strip's clearance ([`Head::distance_lower_bound`] there,
     /// less the clearance; −1 where that is not positive): what
     /// [`Head::resolve_axis_collision_around`] takes. Made the first time the style is fitted
-    /// (60,000 bounds for 2,000 strips, 10,000 of them exact distances: about 50 ms, and the
+    /// (60,000 bounds for 2,000 strips, 10,000 of them exact distances: 35–60 ms on these hosts, and the
     /// head's coarse grid of exact distances the first time any style is, about 0.1 s), then kept.
     pub(crate) fn clear_reach(
         &self,
