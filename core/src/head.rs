@@ -652,6 +652,9 @@ impl Head {
     }
 
     /// Exact signed distance to the head surface (negative inside); `NaN` for a non-finite `p`.
+    /// Under the neck cut, where the mesh is open, its sign and size say nothing of the head
+    /// continued below the cut (seen in session 29: −0.84 at a point the level set puts 0.81
+    /// outside): [`Head::is_inside`] and the level set decide there.
     pub fn signed_distance_exact(&self, p: Vec3) -> f32 {
         self.surface_point(&self.tree, p)
             .map(|(_, d)| d)
