@@ -113,7 +113,8 @@ pub struct ReplayArgs {
     /// Render the model and pending guides to a PNG.
     #[arg(long)]
     pub render: Option<PathBuf>,
-    /// Use the geometry accepts stored instead of recomputing them (sessions from older databases).
+    /// Use the geometry accepts stored instead of recomputing them (sessions from older databases,
+    /// or from engines whose suggestions differ).
     #[arg(long)]
     pub trust_log: bool,
     /// Print one JSON line.
