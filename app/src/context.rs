@@ -269,27 +269,50 @@ impl DbCache {
     /// The default head's cached level set; `None` when there is none or it is refused (said on
     /// stderr). [`Head::hm08_reusing`] still checks that it fits the head.
     pub fn read_level_set(&self) -> Option<LevelSet> {
-        let path = self.head_path();
-        let bytes = std::fs::read(&path).ok()?;
-        let read = hairbrush_core::db::cache::open(&bytes, &self.head_key())
-            .and_then(|(_, payload)| LevelSet::from_bytes(payload));
-        match read {
-            Ok(l) => Some(l),
+        self.read_sealed(
+            &self.head_path(),
+            &self.head_key(),
+            LevelSet::from_bytes,
+            "building the level set",
+        )
+    }
+
+    /// Writes the default head's level set (as [`DbCache::write`] does a database).
+    pub fn write_level_set(&self, level_set: &LevelSet) {
+        self.write_sealed(
+            &self.head_path(),
+            &self.head_key(),
+            &level_set.to_bytes(),
+            "head-",
+        );
+    }
+
+    /// What `decode` makes of the payload that [`DbCache::write_sealed`] wrote to `path` under
+    /// `key`; `None` when there is no file, or when it or `decode` refuses it (said on stderr,
+    /// with what the caller does instead: `instead`).
+    fn read_sealed<T>(
+        &self,
+        path: &Path,
+        key: &[u8; 32],
+        decode: impl FnOnce(&[u8]) -> hairbrush_core::error::Result<T>,
+        instead: &str,
+    ) -> Option<T> {
+        let bytes = std::fs::read(path).ok()?;
+        match hairbrush_core::db::cache::open(&bytes, key).and_then(|(_, payload)| decode(payload))
+        {
+            Ok(t) => Some(t),
             Err(e) => {
-                eprintln!(
-                    "note: {} not used ({e}); building the level set",
-                    path.display()
-                );
+                eprintln!("note: {} not used ({e}); {instead}", path.display());
                 None
             }
         }
     }
 
-    /// Writes the default head's level set (as [`DbCache::write`] does a database).
-    pub fn write_level_set(&self, level_set: &LevelSet) {
-        let bytes =
-            hairbrush_core::db::cache::seal(&self.head_key(), &[0; 32], &level_set.to_bytes());
-        self.store(&self.head_path(), &bytes, "head-");
+    /// `payload` sealed under `key` (with a checksum) into `path`, pruning the older files whose
+    /// names start with `prefix`.
+    fn write_sealed(&self, path: &Path, key: &[u8; 32], payload: &[u8], prefix: &str) {
+        let bytes = hairbrush_core::db::cache::seal(key, &[0; 32], payload);
+        self.store(path, &bytes, prefix);
     }
 
     fn grid_key(&self) -> [u8; 32] {
@@ -306,32 +329,23 @@ impl DbCache {
     /// Gives `head` the cached coarse distance grid; `false` when there is none or it is refused
     /// (said on stderr: the caller makes it and writes it).
     pub fn read_distance_grid(&self, head: &Head) -> bool {
-        let path = self.grid_path();
-        let Ok(bytes) = std::fs::read(&path) else {
-            return false;
-        };
-        let read = hairbrush_core::db::cache::open(&bytes, &self.grid_key())
-            .and_then(|(_, payload)| head.adopt_distance_grid(payload));
-        match read {
-            Ok(_) => true,
-            Err(e) => {
-                eprintln!(
-                    "note: {} not used ({e}); making the distance grid",
-                    path.display()
-                );
-                false
-            }
-        }
+        self.read_sealed(
+            &self.grid_path(),
+            &self.grid_key(),
+            |payload| head.adopt_distance_grid(payload),
+            "making the distance grid",
+        )
+        .is_some()
     }
 
     /// Writes the default head's coarse distance grid, making it first if need be (about 0.1 s).
     pub fn write_distance_grid(&self, head: &Head) {
-        let bytes = hairbrush_core::db::cache::seal(
+        self.write_sealed(
+            &self.grid_path(),
             &self.grid_key(),
-            &[0; 32],
             &head.distance_grid_bytes(),
+            "grid-",
         );
-        self.store(&self.grid_path(), &bytes, "grid-");
     }
 
     fn store(&self, path: &Path, bytes: &[u8], prefix: &str) {

@@ -197,18 +197,13 @@ fn benches(c: &mut Criterion) {
         })
     });
     // The same axes collided around their strips' mean shapes, as a suggestion does
-    // (`Head::resolve_axis_collision_around`, reaches from `Head::distance_lower_bound`, made
+    // (`Head::resolve_axis_collision_around`, reaches from `Head::clear_reaches_squared`, made
     // before timing as the engine makes them once per style).
     let means = &engine_n.index.styles[style_index].means;
     let reaches: Vec<[f32; N_SAMPLES]> = means
         .iter()
         .zip(&sized.strips)
-        .map(|(mean, info)| {
-            mean.map(|m| {
-                let r = head.distance_lower_bound(m) - info.clearance;
-                if r > 0.0 { r * r } else { -1.0 }
-            })
-        })
+        .map(|(mean, info)| head.clear_reaches_squared(mean, info.clearance))
         .collect();
     group.bench_function("collision_around", |b| {
         b.iter(|| {

@@ -325,16 +325,26 @@ impl CoarseDistances {
         )
     }
 
-    /// The grid as bytes (little-endian: origin, spacing, node counts, distances).
-    fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(28 + 4 * self.distance.len());
-        for x in self.origin.to_array() {
+    /// The bytes that open [`CoarseDistances::to_bytes`] (little-endian: origin, spacing, node
+    /// counts).
+    fn header(origin: Vec3, cell: f32, dims: [usize; 3]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(Self::HEADER);
+        for x in origin.to_array().into_iter().chain([cell]) {
             out.extend_from_slice(&x.to_le_bytes());
         }
-        out.extend_from_slice(&self.cell.to_le_bytes());
-        for n in self.dims {
+        for n in dims {
             out.extend_from_slice(&(n as u32).to_le_bytes());
         }
+        out
+    }
+
+    /// Bytes of [`CoarseDistances::header`].
+    const HEADER: usize = 28;
+
+    /// The grid as bytes: the header, then the distances (little-endian).
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Self::header(self.origin, self.cell, self.dims);
+        out.reserve(4 * self.distance.len());
         for d in &self.distance {
             out.extend_from_slice(&d.to_le_bytes());
         }
@@ -346,26 +356,18 @@ impl CoarseDistances {
     fn from_bytes(head: &Head, bytes: &[u8]) -> Result<Self> {
         let bad = |why: &str| CoreError::Decode(format!("distance grid: {why}"));
         let (origin, cell, dims) = Self::grid_of(head);
-        let words: Vec<u32> = bytes
-            .chunks(4)
-            .map(|w| <[u8; 4]>::try_from(w).map(u32::from_le_bytes))
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| bad("cut short"))?;
         let n = dims[0] * dims[1] * dims[2];
-        if words.len() != 7 + n {
+        if bytes.len() != Self::HEADER + 4 * n {
             return Err(bad("its size does not match this head's grid"));
         }
-        let header: Vec<u32> = origin
-            .to_array()
-            .iter()
-            .chain([cell].iter())
-            .map(|x| x.to_bits())
-            .chain(dims.iter().map(|&d| d as u32))
-            .collect();
-        if words[..7] != header[..] {
+        let (header, body) = bytes.split_at(Self::HEADER);
+        if header != Self::header(origin, cell, dims) {
             return Err(bad("made for another grid"));
         }
-        let distance: Vec<f32> = words[7..].iter().map(|&w| f32::from_bits(w)).collect();
+        let distance: Vec<f32> = body
+            .chunks_exact(4)
+            .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+            .collect();
         if let Some(d) = distance
             .iter()
             .find(|d| !(d.is_finite() && **d > 0.0) && **d != f32::NEG_INFINITY)
@@ -665,9 +667,12 @@ impl Head {
     /// first if it is not yet (about 0.1 s), for a cache: [`Head::adopt_distance_grid`] takes
     /// them back.
     pub fn distance_grid_bytes(&self) -> Vec<u8> {
-        self.coarse
-            .get_or_init(|| CoarseDistances::new(self))
-            .to_bytes()
+        self.coarse_distances().to_bytes()
+    }
+
+    /// The coarse grid, made the first time.
+    fn coarse_distances(&self) -> &CoarseDistances {
+        self.coarse.get_or_init(|| CoarseDistances::new(self))
     }
 
     /// Whether the coarse grid of [`Head::distance_grid_bytes`] is made or adopted yet.
@@ -701,10 +706,7 @@ impl Head {
         if fine == f32::NEG_INFINITY {
             return fine;
         }
-        let coarse = self
-            .coarse
-            .get_or_init(|| CoarseDistances::new(self))
-            .lower_bound(p);
+        let coarse = self.coarse_distances().lower_bound(p);
         let bound = fine.max(coarse);
         if bound < 2.0 * self.level_set.cell() {
             // `max` keeps `bound` if the search finds nothing (NaN).
@@ -712,6 +714,16 @@ impl Head {
         } else {
             bound
         }
+    }
+
+    /// The squared reaches [`Head::resolve_axis_collision_around`] takes for the samples of
+    /// `reference`: the square of [`Head::distance_lower_bound`] less `clearance` at each, −1 where
+    /// that is not positive (nothing is clear around it).
+    pub fn clear_reaches_squared(&self, reference: &Axis, clearance: f32) -> [f32; N_SAMPLES] {
+        reference.map(|p| {
+            let reach = self.distance_lower_bound(p) - clearance;
+            if reach > 0.0 { reach * reach } else { -1.0 }
+        })
     }
 
     /// Whether `p` lies inside the head: the level set decides far from the surface and below the
@@ -873,7 +885,7 @@ impl Head {
     /// visits only the others, and its anchors come only from those.
     ///
     /// A suggestion passes each strip's mean shape over its style's models, with reaches made once
-    /// per style (`suggest::Engine`, from [`Head::distance_lower_bound`]): a blended and deformed
+    /// per style (`suggest::Engine`, from [`Head::clear_reaches_squared`]): a blended and deformed
     /// strip stays near its mean shape, and 34 k of the 58 k samples of a 2,000-strip suggestion
     /// without accepted hair are cleared so, which leaves the walk 17.5 k bounds to read instead of
     /// 34.5 k and 5.1 k near-surface tests instead of 7.3 k (session 29; fit + meshes −12 % at the

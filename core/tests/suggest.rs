@@ -477,7 +477,7 @@ fn issue_unbounded_blend_scale_made_loops() {
 
 /// The collision pass of a suggestion clears the samples near their strip's mean shape without
 /// reading the field (`Head::resolve_axis_collision_around`, reaches from
-/// `Head::distance_lower_bound`): the samples it clears so are clear of the head, nothing it
+/// `Head::clear_reaches_squared`): the samples it clears so are clear of the head, nothing it
 /// returns is inside, it agrees with the plain walk (`Head::resolve_axis_collision`) on every
 /// sample but a handful, and it leaves no more samples within the clearance than the walk does. Axes: every model of every fourth strip of four styles, as they are and
 /// pulled 10 % and 25 % toward the head's centre (so that many samples lie inside), with noise.
@@ -513,10 +513,7 @@ fn collision_around_mean_shapes_clears_only_clear_samples() {
         let prepared = &engine.index.styles[index];
         for (j, info) in style.strips.iter().enumerate().step_by(4) {
             let mean = &prepared.means[j];
-            let reach: [f32; N_SAMPLES] = std::array::from_fn(|k| {
-                let r = head.distance_lower_bound(mean[k]) - info.clearance;
-                if r > 0.0 { r * r } else { -1.0 }
-            });
+            let reach = head.clear_reaches_squared(mean, info.clearance);
             for model in &style.models {
                 for pull in [0.0, 0.1, 0.25] {
                     let axis: [Vec3; N_SAMPLES] = std::array::from_fn(|k| {

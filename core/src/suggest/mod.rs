@@ -208,9 +208,8 @@ impl<'a> Engine<'a> {
 
     /// For the style at `style_index` (`style` and `prepared` are it), per strip in processing
     /// order and per sample, the square of how far from the sample of the strip's mean shape a
-    /// sample is clear of the head by the strip's clearance ([`Head::distance_lower_bound`] there,
-    /// less the clearance; −1 where that is not positive): what
-    /// [`Head::resolve_axis_collision_around`] takes. Made the first time the style is fitted
+    /// sample is clear of the head by the strip's clearance ([`Head::clear_reaches_squared`]):
+    /// what [`Head::resolve_axis_collision_around`] takes. Made the first time the style is fitted
     /// (60,000 bounds for 2,000 strips, 10,000 of them exact distances: 35–60 ms on these hosts, and the
     /// head's coarse grid of exact distances the first time any style is, about 0.1 s), then kept.
     pub(crate) fn clear_reach(
@@ -227,12 +226,7 @@ impl<'a> Engine<'a> {
                 .ordered_means(style)
                 .iter()
                 .zip(&prepared.ordered_strips)
-                .map(|(mean, info)| {
-                    mean.map(|b| {
-                        let reach = self.head.distance_lower_bound(b) - info.clearance;
-                        if reach > 0.0 { reach * reach } else { -1.0 }
-                    })
-                })
+                .map(|(mean, info)| self.head.clear_reaches_squared(mean, info.clearance))
                 .collect()
         })
     }
