@@ -618,6 +618,12 @@ impl Head {
             return None;
         }
         let object = tree.nearest_neighbor(p.to_array())?;
+        Some(self.signed_point(p, object))
+    }
+
+    /// The closest point of triangle `object` to `p`, its outward normal, and the distance to it,
+    /// negative where `p` is behind that normal.
+    fn signed_point(&self, p: Vec3, object: &TriangleObject) -> (SurfacePoint, f32) {
         let [a, b, c] = object.corners;
         let (q, feature) = closest_point_triangle(p, a, b, c);
         let normal = self.surface.pseudonormal(object.index as usize, feature);
@@ -632,14 +638,65 @@ impl Head {
         } else {
             distance
         };
-        Some((
+        (
             SurfacePoint {
                 position: q,
                 normal,
                 triangle: object.index,
             },
             signed,
-        ))
+        )
+    }
+
+    /// The squared distance from `p` to the nearest of the level set's candidate triangles around
+    /// it ([`LevelSet::candidate_triangles`]): at least the squared distance to the head. `+∞`
+    /// where `p` has none (outside the grid, or not finite).
+    fn candidate_distance_squared(&self, p: Vec3) -> f32 {
+        let Some(candidates) = self.level_set.candidate_triangles(p) else {
+            return f32::INFINITY;
+        };
+        let point = p.to_array();
+        let mut nearest = f32::INFINITY;
+        for &t in &candidates {
+            if (t as usize) < self.surface.n_triangles() {
+                let object = TriangleObject {
+                    index: t,
+                    corners: self.surface.triangle(t as usize),
+                };
+                nearest = nearest.min(object.distance_2(&point));
+            }
+        }
+        nearest
+    }
+
+    /// [`Head::candidate_distance_squared`]'s distance: at least the distance to the head.
+    fn candidate_distance(&self, p: Vec3) -> f32 {
+        self.candidate_distance_squared(p).sqrt()
+    }
+
+    /// [`Head::signed_distance_exact`] searched from the level set's candidate triangles around
+    /// `p` ([`LevelSet::candidate_triangles`]): the nearest of them bounds the distance from above,
+    /// and only the triangles the tree holds within that bound are measured (a few, near the
+    /// surface, where a nearest-neighbour search of the whole tree visits many more). The least
+    /// distance over all triangles either way, so the same distance; on a tie the lower triangle
+    /// index gives the sign. The tree search where `p` has no candidates (outside the grid).
+    pub fn signed_distance_exact_near(&self, p: Vec3) -> f32 {
+        let bound = self.candidate_distance_squared(p);
+        if !bound.is_finite() {
+            return self.signed_distance_exact(p);
+        }
+        let point = p.to_array();
+        let mut best: Option<(f32, &TriangleObject)> = None;
+        for object in self.tree.locate_within_distance(point, bound) {
+            let d2 = object.distance_2(&point);
+            if best.is_none_or(|(bd, bo)| d2 < bd || (d2 == bd && object.index < bo.index)) {
+                best = Some((d2, object));
+            }
+        }
+        match best {
+            Some((_, object)) => self.signed_point(p, object).1,
+            None => self.signed_distance_exact(p),
+        }
     }
 
     /// The closest point of the scalp to `p` (the attach brush and root anchoring); `None` for a
@@ -702,18 +759,32 @@ impl Head {
     /// level set's bound: above the cut, the head continued under it (see [`LevelSet`]) is no
     /// nearer than the mesh.
     pub fn distance_lower_bound(&self, p: Vec3) -> f32 {
+        self.distance_lower_bound_above(p, f32::NEG_INFINITY)
+    }
+
+    /// [`Head::distance_lower_bound`] where it is above `floor`, and at most `floor` where that
+    /// is: within two cells of the surface, the exact distance is not searched for where the
+    /// nearest of the level set's candidate triangles is already no farther than `floor` (the
+    /// distance is no more than that, and so the bound is not above it). What a reach needs, with
+    /// the clearance as the floor: the same reaches, for most near-surface samples a fraction of a
+    /// search.
+    fn distance_lower_bound_above(&self, p: Vec3, floor: f32) -> f32 {
         let fine = self.level_set.cell_lower_bound(p);
         if fine == f32::NEG_INFINITY {
             return fine;
         }
         let coarse = self.coarse_distances().lower_bound(p);
         let bound = fine.max(coarse);
-        if bound < 2.0 * self.level_set.cell() {
-            // `max` keeps `bound` if the search finds nothing (NaN).
-            bound.max(self.signed_distance_exact(p))
-        } else {
-            bound
+        if bound >= 2.0 * self.level_set.cell() {
+            return bound;
         }
+        if self.candidate_distance(p) <= floor {
+            // The exact signed distance is at most the unsigned one, at most this; and `bound`,
+            // a bound of it, is no more.
+            return bound.min(floor);
+        }
+        // `max` keeps `bound` if the search finds nothing (NaN).
+        bound.max(self.signed_distance_exact_near(p))
     }
 
     /// The squared reaches [`Head::resolve_axis_collision_around`] takes for the samples of
@@ -721,7 +792,7 @@ impl Head {
     /// that is not positive (nothing is clear around it).
     pub fn clear_reaches_squared(&self, reference: &Axis, clearance: f32) -> [f32; N_SAMPLES] {
         reference.map(|p| {
-            let reach = self.distance_lower_bound(p) - clearance;
+            let reach = self.distance_lower_bound_above(p, clearance) - clearance;
             if reach > 0.0 { reach * reach } else { -1.0 }
         })
     }
@@ -1270,6 +1341,70 @@ mod tests {
             f32::NEG_INFINITY,
             "near the neck cut"
         );
+    }
+
+    /// The exact distance searched from the level set's candidate triangles is the tree search's,
+    /// bit for bit, near the surface (inside and out), far from it and outside the grid; and the
+    /// reaches, which skip the search where a candidate is within the clearance, are those of
+    /// the bound with the search.
+    #[test]
+    fn exact_distances_from_candidates_are_the_tree_searchs() {
+        let h = head();
+        let ls = h.level_set();
+        let cell = ls.cell();
+        let mut rng = SplitMix64::new(21);
+        let (mut near, mut floored) = (0, 0);
+        let centre = h.frame().center;
+        let radius = h.frame().radius;
+        for k in 0..20_000 {
+            // Points on the surface pushed along its normal by up to three cells either way, and
+            // a fifth anywhere around the head, some outside the grid.
+            let p = if k % 5 == 0 {
+                centre
+                    + Vec3::new(
+                        rng.range(-2.0, 2.0),
+                        rng.range(-2.0, 2.0),
+                        rng.range(-2.0, 2.0),
+                    ) * radius
+            } else {
+                let q = centre
+                    + Vec3::new(
+                        rng.range(-1.5, 1.5),
+                        rng.range(-1.0, 1.5),
+                        rng.range(-1.5, 1.5),
+                    ) * radius;
+                let Some(s) = h.project_to_surface(q) else {
+                    continue;
+                };
+                s.position + s.normal * rng.range(-3.0 * cell, 3.0 * cell)
+            };
+            let tree = h.signed_distance_exact(p);
+            let searched = h.signed_distance_exact_near(p);
+            assert_eq!(
+                tree.to_bits(),
+                searched.to_bits(),
+                "{p}: tree {tree}, from candidates {searched}"
+            );
+            near += usize::from(tree.abs() < 2.0 * cell);
+            let clearance = rng.range(0.0, 2.0 * cell);
+            let reach = h.distance_lower_bound_above(p, clearance);
+            let full = h.distance_lower_bound(p);
+            floored += usize::from(reach != full);
+            let squared = |b: f32| {
+                if b - clearance > 0.0 {
+                    (b - clearance) * (b - clearance)
+                } else {
+                    -1.0
+                }
+            };
+            assert_eq!(
+                squared(reach).to_bits(),
+                squared(full).to_bits(),
+                "{p}, clearance {clearance}"
+            );
+        }
+        assert!(near > 5_000, "{near} points near the surface");
+        assert!(floored > 1_000, "{floored} searches skipped");
     }
 
     /// The coarse distance grid goes through bytes and back the same, a fresh head takes it

@@ -210,8 +210,10 @@ impl<'a> Engine<'a> {
     /// order and per sample, the square of how far from the sample of the strip's mean shape a
     /// sample is clear of the head by the strip's clearance ([`Head::clear_reaches_squared`]):
     /// what [`Head::resolve_axis_collision_around`] takes. Made the first time the style is fitted
-    /// (60,000 bounds for 2,000 strips, 10,000 of them exact distances: 35–60 ms on these hosts, and the
-    /// head's coarse grid of exact distances the first time any style is, about 0.1 s), then kept.
+    /// (60,000 bounds for 2,000 strips, about 9,000 of them near the surface, where the exact
+    /// distance is searched from the level set's candidate triangles unless one of them is within
+    /// the clearance: 35 ms on these hosts, against 60 ms for a tree search of each; and the head's
+    /// coarse grid of exact distances the first time any style is, about 0.1 s), then kept.
     pub(crate) fn clear_reach(
         &self,
         style_index: usize,
