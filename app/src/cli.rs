@@ -458,7 +458,7 @@ fn demo(out: &std::path::Path, seed: u64) -> Result<()> {
 fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
     use crate::session_cmd::{create_session, load_session, play_script, system_actor};
     use hairbrush_core::session::Script;
-    use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
+    use hairbrush_core::suggest::{StyleClassifier, SuggestConfig};
     let db_path = out.join("demo.sqlite");
     for suffix in ["", "-wal", "-shm"] {
         let p = out.join(format!("demo.sqlite{suffix}"));
@@ -479,7 +479,7 @@ fn demo_session(world: &World, out: &std::path::Path) -> Result<()> {
         let log = out.join("demo-session.automerge");
         std::fs::write(&log, loaded.doc.save())
             .with_context(|| format!("writing {}", log.display()))?;
-        let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+        let engine = world.engine(SuggestConfig::default());
         let digest = world.digest().to_string();
         let t0 = Instant::now();
         let folder = recompute(&engine, &digest, loaded.doc.ops())?;
@@ -540,7 +540,7 @@ async fn demo_live(
 ) -> Result<()> {
     use crate::collab_cmd::play_part;
     use crate::session_cmd::{create_session, load_session, system_actor};
-    use hairbrush_core::suggest::{Engine, StyleClassifier, SuggestConfig};
+    use hairbrush_core::suggest::{StyleClassifier, SuggestConfig};
     use hairbrush_storage::Role;
     use hairbrush_sync::relay::{Relay, RelayConfig};
     use std::time::Duration;
@@ -600,7 +600,7 @@ async fn demo_live(
     let live_s = t0.elapsed().as_secs_f64();
     server.abort();
     let loaded = load_session(store, &id, system_actor()).await?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let folder = recompute(&engine, &digest, loaded.doc.ops())?;
     let hash = serde_json::json!(folder.scene().mesh(engine.config.n_cross)?.digest_hex());
@@ -623,11 +623,11 @@ fn demo_suggestion_and_pictures(world: &World, out: &std::path::Path) -> Result<
     use crate::render::camera::{Camera, View};
     use crate::render::{Renderer, Scene, encode_png};
     use hairbrush_core::brush::GuidesFile;
-    use hairbrush_core::suggest::{Engine, NearestStripBaseline, SuggestConfig};
+    use hairbrush_core::suggest::{NearestStripBaseline, SuggestConfig};
 
     let guides = GuidesFile::from_json(include_bytes!("../docs/guides/guides-ponytail.json"))?;
     let strips = guides.strips(&world.head)?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let t0 = Instant::now();
     let suggestion = engine.suggest(&strips, &[], &NearestStripBaseline, None)?;
     println!(

@@ -374,7 +374,7 @@ pub async fn play_part(
         .wait_caught_up(timeout)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let mut played = 0usize;
     if let Some((script, user)) = part {
@@ -550,11 +550,8 @@ pub fn loadtest(args: &LoadtestArgs) -> Result<()> {
     }
     // One world and one engine for every simulated client, alive for the whole process.
     let world: &'static World = Box::leak(Box::new(World::load(hairbrush_core::db::DEFAULT_SEED)?));
-    let engine: &'static Engine<'static> = Box::leak(Box::new(Engine::new(
-        &world.head,
-        &world.db,
-        SuggestConfig::default(),
-    )));
+    let engine: &'static Engine<'static> =
+        Box::leak(Box::new(world.engine(SuggestConfig::default())));
     let rt = runtime()?;
     let report = rt.block_on(run_loadtest(args, world, engine))?;
     let text = serde_json::to_string(&report)?;

@@ -4,6 +4,7 @@ use anyhow::{Context as _, Result};
 use hairbrush_core::db::{Database, JobRunner, Style};
 use hairbrush_core::head::Head;
 use hairbrush_core::levelset::LevelSet;
+use hairbrush_core::suggest::{Engine, SuggestConfig};
 use sha2::{Digest as _, Sha256};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -21,6 +22,10 @@ pub struct World {
     pub db_ms: f64,
     /// The cache file the database was read from, or `None` when it was generated.
     pub db_cached: Option<PathBuf>,
+    /// The suggestion engine's clear reaches of every style ([`Engine::clear_reach_bytes`]), from
+    /// the cache or made for it; `None` without a cache. Every engine [`World::engine`] makes
+    /// takes them, so that no first suggestion of a style makes its own.
+    pub clear_reaches: Option<Vec<u8>>,
     digest: std::sync::OnceLock<String>,
 }
 
@@ -140,19 +145,37 @@ impl World {
             }
         };
         let db_ms = t1.elapsed().as_secs_f64() * 1e3;
-        Ok(Self {
+        let mut world = Self {
             head,
             db,
             head_ms,
             db_ms,
             db_cached,
+            clear_reaches: None,
             digest,
-        })
+        };
+        if let Some(c) = cache {
+            world.clear_reaches = Some(c.clear_reaches(&world));
+        }
+        Ok(world)
     }
 
     /// The database digest ([`Database::digest_hex`]), computed once: it hashes the whole database.
     pub fn digest(&self) -> &str {
         self.digest.get_or_init(|| self.db.digest_hex())
+    }
+
+    /// A suggestion engine over this world's head and database, with the clear reaches of
+    /// [`World::clear_reaches`] taken (bytes it refuses are said on stderr: the engine then makes
+    /// each style's the first time it fits it).
+    pub fn engine(&self, config: SuggestConfig) -> Engine<'_> {
+        let engine = Engine::new(&self.head, &self.db, config);
+        if let Some(bytes) = &self.clear_reaches
+            && let Err(e) = engine.adopt_clear_reaches(bytes)
+        {
+            eprintln!("note: the cached clear reaches were not used ({e})");
+        }
+        engine
     }
 }
 
@@ -346,6 +369,37 @@ impl DbCache {
             &head.distance_grid_bytes(),
             "grid-",
         );
+    }
+
+    fn reach_key(&self, digest: &str) -> [u8; 32] {
+        self.hash_key(b"hairbrush clear reaches cache", digest.as_bytes())
+    }
+
+    /// The file of the clear reaches of the database of `digest` on the default head, for this
+    /// build (see [`Engine::clear_reach_bytes`]).
+    pub fn reach_path(&self, digest: &str) -> PathBuf {
+        let key = hairbrush_core::mesh::hex(&self.reach_key(digest));
+        self.dir.join(format!("reach-{}.bin", &key[..16]))
+    }
+
+    /// The clear reaches of `world`'s database: from the cache (checked there only for its seal:
+    /// [`Engine::adopt_clear_reaches`] checks the rest), or made by an engine over the world
+    /// (about 0.2 s for the generated database) and written for the next command.
+    pub fn clear_reaches(&self, world: &World) -> Vec<u8> {
+        let digest = world.digest();
+        let (path, key) = (self.reach_path(digest), self.reach_key(digest));
+        if let Some(bytes) = self.read_sealed(
+            &path,
+            &key,
+            |payload| Ok(payload.to_vec()),
+            "making the clear reaches",
+        ) {
+            return bytes;
+        }
+        let bytes =
+            Engine::new(&world.head, &world.db, SuggestConfig::default()).clear_reach_bytes();
+        self.write_sealed(&path, &key, &bytes, "reach-");
+        bytes
     }
 
     fn store(&self, path: &Path, bytes: &[u8], prefix: &str) {

@@ -338,7 +338,7 @@ pub async fn play_script(
     classifier: &dyn StyleClassifier,
 ) -> Result<serde_json::Value> {
     let t0 = Instant::now();
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let mut loaded = load_session(store, session, system_actor()).await?;
     let ctx = FoldContext {
@@ -499,7 +499,7 @@ pub fn replay(args: &ReplayArgs) -> Result<()> {
     })?;
     let load_ms = t_load.elapsed().as_secs_f64() * 1e3;
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let ops: &[Op] = loaded.doc.ops();
     let n = args.until.unwrap_or(ops.len()).min(ops.len());
@@ -621,7 +621,7 @@ pub fn bench_replay(args: &BenchReplayArgs) -> Result<()> {
         bail!("--ops and --runs must be positive");
     }
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let t_gen = Instant::now();
     let ops = generate_ops(&engine, &digest, args.ops, args.seed)?;
@@ -679,7 +679,7 @@ pub fn bench_store(args: &BenchStoreArgs) -> Result<()> {
         bail!("--ops and --batch must be positive");
     }
     let world = World::load(hairbrush_core::db::DEFAULT_SEED)?;
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let digest = world.digest().to_string();
     let ops = generate_ops(&engine, &digest, args.ops, 1)?;
     let dir = std::env::temp_dir().join(format!("hairbrush-bench-store-{}", std::process::id()));

@@ -39,7 +39,7 @@ pub fn run_suggest(
     as_json: bool,
     classifier: &dyn StyleClassifier,
 ) -> Result<()> {
-    let engine = Engine::new(&world.head, &world.db, SuggestConfig::default());
+    let engine = world.engine(SuggestConfig::default());
     let t0 = Instant::now();
     let strips = guides.strips(&world.head)?;
     let suggestion = engine.suggest(&strips, &[], classifier, style)?;

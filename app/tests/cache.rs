@@ -1,5 +1,5 @@
 //! The database cache: a command reads back what an earlier one generated (the database, the
-//! head's level set and coarse distance grid), gets the same database bit for bit (and so the same
+//! head's level set and coarse distance grid, the suggestion engine's clear reaches), gets the same database bit for bit (and so the same
 //! suggestion), and never uses a cut or altered file; old files go.
 
 use hairbrush_app::context::{DbCache, World};
@@ -40,13 +40,15 @@ fn a_second_command_reads_the_database_back_and_suggests_the_same() {
     let names: Vec<String> = files.iter().filter_map(name).collect();
     assert_eq!(
         names.len(),
-        3,
-        "the database, the head's coarse distance grid and its level set: {names:?}"
+        4,
+        "the database, the head's coarse distance grid and its level set, the clear reaches: \
+         {names:?}"
     );
     assert!(
         names[0].starts_with("db-2019-")
             && names[1].starts_with("grid-hm08-")
             && names[2].starts_with("head-hm08-")
+            && names[3].starts_with("reach-")
     );
     let (second, stderr) = suggest(&dir);
     assert_eq!(first["mesh_hash"], second["mesh_hash"]);
@@ -111,6 +113,16 @@ fn the_cached_world_equals_the_generated_one_and_old_files_are_pruned() {
     );
     assert_eq!(cached.db_cached.as_deref(), Some(path.as_path()));
     assert!(cached.db == generated.db, "the cached database differs");
+    // The clear reaches are read back, and every engine the world makes has taken them all.
+    assert!(cache.reach_path(generated.digest()).exists());
+    let reaches = generated
+        .clear_reaches
+        .as_deref()
+        .expect("made for the cache");
+    assert_eq!(cached.clear_reaches.as_deref(), Some(reaches));
+    let engine = cached.engine(hairbrush_core::suggest::SuggestConfig::default());
+    assert_eq!(engine.adopt_clear_reaches(reaches).expect("they fit"), 0);
+    assert_eq!(engine.clear_reach_bytes(), reaches);
     assert_eq!(cached.digest(), generated.digest());
     assert_eq!(cached.digest(), generated.db.digest_hex());
     // A file cut short is not used either.

@@ -581,3 +581,51 @@ fn collision_around_mean_shapes_clears_only_clear_samples() {
         "{around_close} samples left within the clearance, the walk leaves {walk_close}"
     );
 }
+
+/// The clear reaches go through bytes and back: a fresh engine takes them for every style and
+/// suggests what an engine that made its own suggests; bytes cut short, with more after them,
+/// with a NaN, or of another engine version are refused whole, and taking them twice takes none.
+#[test]
+fn clear_reaches_round_trip_through_bytes() {
+    let (head, db) = world();
+    let engine = Engine::new(head, db, SuggestConfig::default());
+    let bytes = engine.clear_reach_bytes();
+    let fresh = Engine::new(head, db, SuggestConfig::default());
+    let refused = |b: &[u8]| {
+        fresh
+            .adopt_clear_reaches(b)
+            .expect_err("refused")
+            .to_string()
+    };
+    assert!(refused(&bytes[..bytes.len() - 4]).contains("cut short"));
+    let mut longer = bytes.clone();
+    longer.push(0);
+    assert!(refused(&longer).contains("after the last style"));
+    let mut nan = bytes.clone();
+    let last = nan.len() - 4;
+    nan[last..].copy_from_slice(&f32::NAN.to_le_bytes());
+    assert!(refused(&nan).contains("NaN"));
+    let mut zero = bytes.clone();
+    zero[last..].copy_from_slice(&0.0f32.to_le_bytes());
+    assert!(refused(&zero).contains("reach of 0"));
+    let tag = b"hairbrush clear reaches\0".len();
+    let mut version = bytes.clone();
+    version[tag] ^= 0x40;
+    assert!(refused(&version).contains("another engine version"));
+    assert_eq!(
+        fresh.adopt_clear_reaches(&bytes).expect("adopts"),
+        db.styles.len()
+    );
+    assert_eq!(fresh.adopt_clear_reaches(&bytes).expect("has them"), 0);
+    assert_eq!(fresh.clear_reach_bytes(), bytes);
+    for (style, model) in [("scalp-long-middle", 3), ("beard-full", 2)] {
+        let guides = guides_from(db, style, model);
+        let made = engine
+            .suggest(&guides, &[], &NearestStripBaseline, None)
+            .expect("suggests");
+        let taken = fresh
+            .suggest(&guides, &[], &NearestStripBaseline, None)
+            .expect("suggests");
+        assert_eq!(made, taken, "{style}");
+    }
+}

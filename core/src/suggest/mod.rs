@@ -233,6 +233,102 @@ impl<'a> Engine<'a> {
         })
     }
 
+    /// Every style's reaches ([`Engine::clear_reach`], each made if it is not yet: about 35 ms per
+    /// 2,000 strips) as bytes, for a cache: [`Engine::adopt_clear_reaches`] takes them back, so
+    /// that the first suggestion of a style need not make them. They hold the engine version, the
+    /// head's level-set grid and each style's strip count, which adoption checks; what they do not
+    /// hold is which database they were made from, which the cache's key must (its digest).
+    pub fn clear_reach_bytes(&self) -> Vec<u8> {
+        let styles = &self.index.db.styles;
+        let tables: Vec<&[[f32; N_SAMPLES]]> = (0..styles.len())
+            .map(|k| self.clear_reach(k, &styles[k], &self.index.styles[k]))
+            .collect();
+        let mut out = self.reach_header(styles.len());
+        for table in tables {
+            out.extend_from_slice(&(table.len() as u32).to_le_bytes());
+            for value in table.iter().flatten() {
+                out.extend_from_slice(&value.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// Takes the reaches [`Engine::clear_reach_bytes`] wrote for this head and database (a
+    /// cache's copy) for every style that has none yet, and says how many it took. Refused whole,
+    /// taking none, for bytes of another engine version, head grid or database shape, cut short
+    /// or with more after them, or holding a value no reach has (a squared reach is positive and
+    /// finite, or −1).
+    pub fn adopt_clear_reaches(&self, bytes: &[u8]) -> Result<usize> {
+        let bad = |why: String| CoreError::Decode(format!("clear reaches: {why}"));
+        let styles = &self.index.db.styles;
+        let header = self.reach_header(styles.len());
+        let Some(mut rest) = bytes.strip_prefix(header.as_slice()) else {
+            return Err(bad(
+                "made by another engine version, for another head or database".into(),
+            ));
+        };
+        let mut tables = Vec::with_capacity(styles.len());
+        for style in styles {
+            let count = rest
+                .get(..4)
+                .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]) as usize);
+            if count != Some(style.n_strips()) {
+                return Err(bad(format!(
+                    "style {} has {} strips, the bytes {}",
+                    style.id,
+                    style.n_strips(),
+                    count.map_or("end first".into(), |c| format!("hold {c}"))
+                )));
+            }
+            let size = 4 * N_SAMPLES * style.n_strips();
+            let Some(body) = rest.get(4..4 + size) else {
+                return Err(bad(format!("cut short in style {}", style.id)));
+            };
+            rest = &rest[4 + size..];
+            let values: Vec<f32> = body
+                .chunks_exact(4)
+                .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+                .collect();
+            if let Some(v) = values
+                .iter()
+                .find(|v| !(v.is_finite() && **v > 0.0) && **v != -1.0)
+            {
+                return Err(bad(format!("style {} holds a reach of {v}", style.id)));
+            }
+            let table: Vec<[f32; N_SAMPLES]> = values
+                .chunks_exact(N_SAMPLES)
+                .map(|c| std::array::from_fn(|k| c[k]))
+                .collect();
+            tables.push(table);
+        }
+        if !rest.is_empty() {
+            return Err(bad(format!("{} bytes after the last style", rest.len())));
+        }
+        Ok(self
+            .clear_reach
+            .iter()
+            .zip(tables)
+            .map(|(slot, table)| usize::from(slot.set(table).is_ok()))
+            .sum())
+    }
+
+    /// What [`Engine::clear_reach_bytes`] starts with: a tag, the engine version, the level set's
+    /// grid (origin, cell and size, bit for bit) and the number of styles.
+    fn reach_header(&self, n_styles: usize) -> Vec<u8> {
+        let level_set = self.head.level_set();
+        let mut out = b"hairbrush clear reaches\0".to_vec();
+        let words = [ENGINE_VERSION, N_SAMPLES as u32]
+            .into_iter()
+            .chain(level_set.origin().to_array().map(f32::to_bits))
+            .chain([level_set.cell().to_bits()])
+            .chain(level_set.dims().map(|d| d as u32))
+            .chain([n_styles as u32]);
+        for w in words {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        out
+    }
+
     /// The meshes of a suggestion's strips, `config.n_cross` vertices across, with the texture
     /// coordinates and triangles shared from one [`StripTopology`] kept for every suggestion (see
     /// [`StripMesh`]): the same mesh, and digest, as [`Suggestion::mesh`] gives, for half of its
