@@ -364,10 +364,7 @@ impl CoarseDistances {
         if header != Self::header(origin, cell, dims) {
             return Err(bad("made for another grid"));
         }
-        let distance: Vec<f32> = body
-            .chunks_exact(4)
-            .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]]))
-            .collect();
+        let distance = crate::db::cache::f32s_le(body);
         if let Some(d) = distance
             .iter()
             .find(|d| !(d.is_finite() && **d > 0.0) && **d != f32::NEG_INFINITY)

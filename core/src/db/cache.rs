@@ -66,6 +66,14 @@ pub fn encode(db: &Database, key: &[u8; 32], digest: &[u8; 32]) -> Vec<u8> {
     seal(key, digest, &w.bytes)
 }
 
+/// Little-endian `f32`s, four bytes each (a trailing part of one is left out).
+pub(crate) fn f32s_le(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]]))
+        .collect()
+}
+
 /// Any payload in the cache layout (see the module): header with `key` and `digest`, the payload,
 /// its checksum. [`open`] reads it back.
 pub fn seal(key: &[u8; 32], digest: &[u8; 32], payload: &[u8]) -> Vec<u8> {

@@ -285,10 +285,7 @@ impl<'a> Engine<'a> {
                 return Err(bad(format!("cut short in style {}", style.id)));
             };
             rest = &rest[4 + size..];
-            let values: Vec<f32> = body
-                .chunks_exact(4)
-                .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]]))
-                .collect();
+            let values = crate::db::cache::f32s_le(body);
             if let Some(v) = values
                 .iter()
                 .find(|v| !(v.is_finite() && **v > 0.0) && **v != -1.0)
