@@ -22,7 +22,7 @@ pub type Axis = [Vec3; N_SAMPLES];
 
 /// A local coordinate frame at a sample: `d` along the axis (towards the tip), `r` across the strip,
 /// `n` the strip's normal (away from the head). Right-handed: `d × r = n`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Zeroable)]
 pub struct Frame {
     /// Tangent of the medial axis.
     pub d: Vec3,
@@ -56,7 +56,7 @@ impl Frame {
 }
 
 /// A hair strip: samples, frames, widths and the cross curvature of its U shape.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, bytemuck::Zeroable)]
 pub struct Strip {
     /// Sample positions along the medial axis, root first, evenly spaced by arc length.
     pub points: Axis,

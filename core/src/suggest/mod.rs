@@ -22,8 +22,7 @@ use crate::error::{CoreError, Result};
 use crate::head::Head;
 use crate::mesh::{Mesh, StripMesh, StripTopology, mesh_strips};
 use crate::strip::{
-    Axis, FRAME_LANES, Frame, N_SAMPLES, Strip, axis_length, bishop_frames_into,
-    bishop_frames_x8_into,
+    Axis, FRAME_LANES, N_SAMPLES, Strip, axis_length, bishop_frames_into, bishop_frames_x8_into,
 };
 pub use classify::{NearestStripBaseline, StyleClassifier, StyleScore, rank_styles};
 pub use fit::{Coefficients, FitConfig};
@@ -680,18 +679,24 @@ impl<'a> Engine<'a> {
                     continue;
                 }
             }
-            // Into the output at once, made where it belongs (`resize_with` writes the new strip
-            // in place: 2-7 % faster fit + meshes, alternated in one process, than keeping the axis
-            // aside and pushing the strip once framed, which copied it twice), and framed with the
-            // next seven (see `bishop_frames_x8_into`).
+            // Into the output at once, made where it belongs, and framed with the next seven (see
+            // `bishop_frames_x8_into`). `resize_with` writes the new strip in place: 2-7 % faster
+            // fit + meshes, alternated in one process, than keeping the axis aside and pushing the
+            // strip once framed, which copied it twice. The slot is zeroed (a `memset` there) and
+            // then given its axis, widths and curvature, its frames left to the framing: until
+            // session 30 a whole strip with unit frames was made on the stack and copied in (1.3 M
+            // instructions of `memcpy` a suggestion; fit + meshes 1–3 % slower at the median).
             // The slot two strips ahead, written soon (see `crate::cpu::prefetch`).
             crate::cpu::prefetch(
                 strips.as_ptr().wrapping_add(strips.len() + 2),
                 size_of::<Strip>(),
             );
-            strips.resize_with(strips.len() + 1, || {
-                Strip::with_frames(axis, [Frame::UNIT; N_SAMPLES], info.style)
-            });
+            strips.resize_with(strips.len() + 1, bytemuck::Zeroable::zeroed);
+            if let Some(strip) = strips.last_mut() {
+                strip.points = axis;
+                strip.widths = info.style.widths();
+                strip.curvature = info.style.curvature;
+            }
             unframed[n_unframed] = p;
             n_unframed += 1;
             if n_unframed == FRAME_LANES {
