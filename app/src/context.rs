@@ -384,7 +384,7 @@ impl DbCache {
 
     /// The clear reaches of `world`'s database: from the cache (checked there only for its seal:
     /// [`Engine::adopt_clear_reaches`] checks the rest), or made by an engine over the world
-    /// (about 0.2 s for the generated database) and written for the next command.
+    /// (about 0.9 s for the generated database) and written for the next command.
     pub fn clear_reaches(&self, world: &World) -> Vec<u8> {
         let digest = world.digest();
         let (path, key) = (self.reach_path(digest), self.reach_key(digest));
