@@ -649,26 +649,36 @@ impl Head {
     /// it ([`LevelSet::candidate_triangles`]): at least the squared distance to the head. `+∞`
     /// where `p` has none (outside the grid, or not finite).
     fn candidate_distance_squared(&self, p: Vec3) -> f32 {
-        let Some(candidates) = self.level_set.candidate_triangles(p) else {
-            return f32::INFINITY;
-        };
-        let point = p.to_array();
-        let mut nearest = f32::INFINITY;
-        for &t in &candidates {
-            if (t as usize) < self.surface.n_triangles() {
-                let object = TriangleObject {
-                    index: t,
-                    corners: self.surface.triangle(t as usize),
-                };
-                nearest = nearest.min(object.distance_2(&point));
-            }
-        }
-        nearest
+        self.level_set
+            .candidate_triangles(p)
+            .and_then(|candidates| self.nearest_candidate(&candidates, p))
+            .map_or(f32::INFINITY, |(d2, ..)| d2)
     }
 
-    /// [`Head::candidate_distance_squared`]'s distance: at least the distance to the head.
-    fn candidate_distance(&self, p: Vec3) -> f32 {
-        self.candidate_distance_squared(p).sqrt()
+    /// The nearest to `p` of the triangles `candidates` (sorted, [`LevelSet::candidate_triangles`]):
+    /// its squared distance, index, closest point and the feature that point lies on; the first of
+    /// equals. `None` when there is no triangle among them.
+    #[inline(always)]
+    fn nearest_candidate(
+        &self,
+        candidates: &[u32; 8],
+        p: Vec3,
+    ) -> Option<(f32, usize, Vec3, Feature)> {
+        let mut best: Option<(f32, usize, Vec3, Feature)> = None;
+        let mut last = u32::MAX;
+        for &t in candidates {
+            if t == last || t == u32::MAX {
+                continue;
+            }
+            last = t;
+            let [a, b, c] = self.surface.triangle(t as usize);
+            let (q, feature) = closest_point_triangle(p, a, b, c);
+            let d = p.distance_squared(q);
+            if best.is_none_or(|(bd, ..)| d < bd) {
+                best = Some((d, t as usize, q, feature));
+            }
+        }
+        best
     }
 
     /// [`Head::signed_distance_exact`] searched from the level set's candidate triangles around
@@ -775,7 +785,7 @@ impl Head {
         if bound >= 2.0 * self.level_set.cell() {
             return bound;
         }
-        if self.candidate_distance(p) <= floor {
+        if self.candidate_distance_squared(p).sqrt() <= floor {
             // The exact signed distance is at most the unsigned one, at most this; and `bound`,
             // a bound of it, is no more.
             return bound.min(floor);
@@ -814,21 +824,7 @@ impl Head {
                 None => (f32::NAN, p, Vec3::Y),
             };
         };
-        let mut best: Option<(f32, usize, Vec3, Feature)> = None;
-        let mut last = u32::MAX;
-        for &t in &candidates {
-            if t == last || t == u32::MAX {
-                continue;
-            }
-            last = t;
-            let [a, b, c] = self.surface.triangle(t as usize);
-            let (q, feature) = closest_point_triangle(p, a, b, c);
-            let d = p.distance_squared(q);
-            if best.is_none_or(|(bd, ..)| d < bd) {
-                best = Some((d, t as usize, q, feature));
-            }
-        }
-        match best {
+        match self.nearest_candidate(&candidates, p) {
             Some((d2, t, q, feature)) => {
                 let n = self.surface.pseudonormal(t, feature);
                 let d = d2.sqrt();
