@@ -231,6 +231,7 @@ pub fn run_bench(
         "n_strips": n_strips, "n_guides": n_guides, "min_us": times[0], "max_us": times[times.len() - 1],
         "n_accepted": accepted.len(), "n_suggested": fitted.strips.len(),
         "removed_by_merge": fitted.removed_by_merge, "classifier": classifier.name(),
+        "vector_copy": hairbrush_core::cpu::tier().name(),
         "stages_p50_us": {"classify": classify_us, "fit_style": fit_us, "mesh": mesh_us,
             "full_mesh": full_mesh_us, "accepted_hair": accepted_us},
         "mesh_hash": hash

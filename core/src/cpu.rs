@@ -1,21 +1,48 @@
-//! The per-strip loops of a suggestion compiled a second time for AVX2, picked at run time.
+//! The per-strip loops of a suggestion compiled twice more, for AVX2 and for AVX-512, the copy
+//! picked at run time.
 //!
 //! The binary is built for baseline x86-64 (SSE2), so that it starts on any x86-64 CPU. A function
-//! defined with [`avx2_copy`] is also compiled with AVX2 enabled (wider vectors, SSE4.1's
-//! conversions and roundings) and that copy runs where the CPU has it: the fit's per-strip pass
-//! (propagation, deformation, merge test), blending, collision, frames and meshes. The arithmetic is
-//! the same either way — Rust fuses no multiply and add on its own and reorders no floating-point
-//! operation, and FMA is not enabled — so both copies give the same bits (the test below compares
-//! them), and a suggestion still does not depend on the machine. What the copies gain is
-//! instructions: 2,000-strip suggestions of `examples/profile_suggest.rs` take about a fifth fewer.
+//! defined with [`vector_copies`] is also compiled with AVX2 enabled (wider vectors, SSE4.1's
+//! conversions and roundings) and with AVX-512 (F, VL, BW, DQ: 16-lane vectors, masked loads and
+//! stores for a loop's tail, 32 vector registers), and the best copy the CPU runs is taken: the
+//! fit's per-strip pass (propagation, deformation, merge test), blending, collision, frames and
+//! meshes. The arithmetic is the same in every copy — Rust fuses no multiply and add on its own
+//! and reorders no floating-point operation (AVX-512 brings FMA instructions with it, and nothing
+//! asks for them) — so all copies give the same bits (the test below compares each with the
+//! baseline), and a suggestion still does not depend on the machine. What the copies gain is
+//! instructions: 2,000-strip suggestions of `examples/profile_suggest.rs` take about a fifth fewer
+//! with AVX2; AVX-512 takes 1–3 % off the AVX2 copy's wall-clock time (blending most, its 90-float
+//! rows in 16-lane vectors), measured alternately in one process in session 31.
 //!
 //! The module also holds [`prefetch`], a cache hint for the streams a suggestion reads and writes
 //! strip by strip.
 //!
-//! The only `unsafe` of the crate is here: in [`avx2_copy`]'s expansion (calling a function
+//! The only `unsafe` of the crate is here: in [`vector_copies`]'s expansion (calling a function
 //! compiled for a feature is sound once the feature has been detected) and in [`prefetch`].
 
-/// Whether [`avx2_copy`]'s functions run the AVX2 copy on this CPU.
+/// The instruction sets [`vector_copies`] compiles a function for, in the order of preference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Tier {
+    /// Baseline x86-64 (SSE2), or any other architecture's baseline.
+    Baseline,
+    /// AVX2.
+    Avx2,
+    /// AVX-512 F, VL, BW and DQ.
+    Avx512,
+}
+
+impl Tier {
+    /// A short name: `baseline`, `avx2` or `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Baseline => "baseline",
+            Self::Avx2 => "avx2",
+            Self::Avx512 => "avx512",
+        }
+    }
+}
+
+/// Whether [`vector_copies`]'s functions can run the AVX2 copy on this CPU.
 pub fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -27,28 +54,89 @@ pub fn has_avx2() -> bool {
     }
 }
 
+/// Whether [`vector_copies`]'s functions can run the AVX-512 copy on this CPU.
+pub fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512dq")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The copy [`vector_copies`]'s functions run on this CPU (in tests, at most the cap that
+/// [`with_tier_cap`] sets on the thread).
+#[inline]
+pub fn tier() -> Tier {
+    let best = if has_avx512() {
+        Tier::Avx512
+    } else if has_avx2() {
+        Tier::Avx2
+    } else {
+        Tier::Baseline
+    };
+    #[cfg(test)]
+    let best = best.min(TIER_CAP.with(std::cell::Cell::get));
+    best
+}
+
+#[cfg(test)]
+thread_local! {
+    static TIER_CAP: std::cell::Cell<Tier> = const { std::cell::Cell::new(Tier::Avx512) };
+}
+
+/// Runs `f` with [`tier`] at most `cap` on this thread, so that a test can compare each copy with
+/// the baseline on a CPU that has a better one.
+#[cfg(test)]
+pub(crate) fn with_tier_cap<R>(cap: Tier, f: impl FnOnce() -> R) -> R {
+    let before = TIER_CAP.with(|c| c.replace(cap));
+    let out = f();
+    TIER_CAP.with(|c| c.set(before));
+    out
+}
+
 /// Defines `fn $name(args) [-> R]` that calls `$body(args)` (an `#[inline(always)]` function: it is
-/// inlined, so compiled with the feature, in the AVX2 copy) through a copy compiled for AVX2
-/// where the CPU has it. Calling `$body` directly runs the baseline code (the tests compare them).
-macro_rules! avx2_copy {
+/// inlined, so compiled with the feature, in each copy) through the copy compiled for AVX-512 or
+/// AVX2 where the CPU has it ([`tier`]). Calling `$body` directly runs the baseline code (the tests
+/// compare them).
+macro_rules! vector_copies {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:path;) => {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if $crate::cpu::has_avx2() {
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $body($($arg),*)
+            match $crate::cpu::tier() {
+                $crate::cpu::Tier::Avx512 => {
+                    #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+                    fn avx512($($arg: $ty),*) $(-> $ret)? {
+                        $body($($arg),*)
+                    }
+                    // SAFETY: `avx512` only needs the CPU to support these features, which
+                    // `tier` has detected.
+                    #[allow(unsafe_code)]
+                    return unsafe { avx512($($arg),*) };
                 }
-                // SAFETY: `avx2` only needs the CPU to support AVX2, detected just above.
-                #[allow(unsafe_code)]
-                return unsafe { avx2($($arg),*) };
+                $crate::cpu::Tier::Avx2 => {
+                    #[target_feature(enable = "avx2")]
+                    fn avx2($($arg: $ty),*) $(-> $ret)? {
+                        $body($($arg),*)
+                    }
+                    // SAFETY: `avx2` only needs the CPU to support AVX2, which `tier` has
+                    // detected.
+                    #[allow(unsafe_code)]
+                    return unsafe { avx2($($arg),*) };
+                }
+                $crate::cpu::Tier::Baseline => {}
             }
             $body($($arg),*)
         }
     };
 }
-pub(crate) use avx2_copy;
+pub(crate) use vector_copies;
 
 /// Asks the CPU to bring the `bytes` bytes from `start` into its caches (`PREFETCHT0`, one per
 /// 64-byte line), for data the suggestion will read or write a little later that the hardware
@@ -89,13 +177,13 @@ pub(crate) fn prefetch<T>(start: *const T, bytes: usize) {
     let _ = (start, bytes);
 }
 
-/// The copies compiled for AVX2 against the baseline code (the `_body` functions called directly),
-/// on a 600-strip style: the same bits (compared through `Debug`, which prints every float so that
-/// it reads back exactly, and the meshes' digests). On a CPU without AVX2 both sides are the
-/// baseline code and the test says so.
+/// The copies compiled for AVX2 and for AVX-512 against the baseline code (the `_body` functions
+/// called directly), on a 600-strip style: the same bits (compared through `Debug`, which prints
+/// every float so that it reads back exactly, and the meshes' digests). Where the CPU lacks a
+/// copy's features both sides are the baseline code, or the best copy it has, and the test says so.
 #[cfg(test)]
 mod tests {
-    use super::has_avx2;
+    use super::{Tier, has_avx2, has_avx512, tier, with_tier_cap};
     use crate::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
     use crate::head::{
         Head, resolve_axis_collision_around_dispatch, resolve_axis_collision_dispatch,
@@ -114,6 +202,27 @@ mod tests {
         if !has_avx2() {
             eprintln!("this CPU has no AVX2: both sides run the baseline code");
         }
+        with_tier_cap(Tier::Avx2, || {
+            assert!(tier() <= Tier::Avx2);
+            copies_give_the_baseline_bits();
+        });
+    }
+
+    #[test]
+    fn the_avx512_copies_give_the_baseline_bits() {
+        if !has_avx512() {
+            eprintln!(
+                "this CPU has no AVX-512: the other side runs its best copy, {:?}",
+                tier()
+            );
+        }
+        assert_eq!(tier() == Tier::Avx512, has_avx512());
+        copies_give_the_baseline_bits();
+    }
+
+    /// Every function of [`super::vector_copies`], its baseline code against the copy that
+    /// [`tier`] picks.
+    fn copies_give_the_baseline_bits() {
         let head = Head::hm08().expect("head");
         let find = |id: &str| {
             scalp::specs()

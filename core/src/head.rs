@@ -1088,8 +1088,8 @@ impl Head {
     }
 }
 
-crate::cpu::avx2_copy! {
-    /// [`Head::resolve_axis_collision_body`], compiled for AVX2 where the CPU has it (the same
+crate::cpu::vector_copies! {
+    /// [`Head::resolve_axis_collision_body`], compiled for AVX-512 or AVX2 where the CPU has it (the same
     /// bits: see [`crate::cpu`]).
     pub(crate) fn resolve_axis_collision_dispatch(
         head: &Head,
@@ -1098,8 +1098,8 @@ crate::cpu::avx2_copy! {
     ) -> usize = Head::resolve_axis_collision_body;
 }
 
-crate::cpu::avx2_copy! {
-    /// [`Head::resolve_axis_collision_around_body`], compiled for AVX2 where the CPU has it.
+crate::cpu::vector_copies! {
+    /// [`Head::resolve_axis_collision_around_body`], compiled for AVX-512 or AVX2 where the CPU has it.
     pub(crate) fn resolve_axis_collision_around_dispatch(
         head: &Head,
         axis: &mut Axis,

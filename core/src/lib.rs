@@ -22,8 +22,8 @@
 //! assert_eq!(mesh.positions.len(), 30 * 5);
 //! ```
 
-// `unsafe` only in `cpu` (calling the copies of loops compiled for AVX2 once it is detected, and
-// cache prefetch hints).
+// `unsafe` only in `cpu` (calling the copies of loops compiled for AVX2 or AVX-512 once the CPU's
+// features are detected, and cache prefetch hints).
 #![deny(unsafe_code)]
 
 pub mod brush;

@@ -358,8 +358,8 @@ pub(crate) fn mesh_strips_body(
     }
 }
 
-crate::cpu::avx2_copy! {
-    /// [`mesh_strips_body`], compiled for AVX2 where the CPU has it (the same bits: see
+crate::cpu::vector_copies! {
+    /// [`mesh_strips_body`], compiled for AVX-512 or AVX2 where the CPU has it (the same bits: see
     /// [`crate::cpu`]).
     pub(crate) fn mesh_strips_dispatch(
         strips: &[&Strip],

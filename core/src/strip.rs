@@ -536,8 +536,8 @@ fn bishop_frames_wide_body<const L: usize, const K: usize>(
     transport_wide::<L, K>(axes, &mut out);
 }
 
-crate::cpu::avx2_copy! {
-    /// [`bishop_frames_x8_body`], compiled for AVX2 where the CPU has it (the same bits: see
+crate::cpu::vector_copies! {
+    /// [`bishop_frames_x8_body`], compiled for AVX-512 or AVX2 where the CPU has it (the same bits: see
     /// [`crate::cpu`]).
     pub(crate) fn bishop_frames_x8_dispatch(
         axes: [&Axis; FRAME_LANES],

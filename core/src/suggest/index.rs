@@ -709,8 +709,8 @@ impl<'a> DbIndex<'a> {
     }
 }
 
-crate::cpu::avx2_copy! {
-    /// [`PreparedStyle::blend_strip_body`], compiled for AVX2 where the CPU has it.
+crate::cpu::vector_copies! {
+    /// [`PreparedStyle::blend_strip_body`], compiled for AVX-512 or AVX2 where the CPU has it.
     pub(crate) fn blend_strip_dispatch(
         prepared: &PreparedStyle,
         style: &Style,

@@ -65,8 +65,8 @@ fn frame_last(strips: &mut [Strip], positions: &[usize; FRAME_LANES], infos: &[S
     }
 }
 
-crate::cpu::avx2_copy! {
-    /// [`Engine::fit_style_body`], compiled for AVX2 where the CPU has it.
+crate::cpu::vector_copies! {
+    /// [`Engine::fit_style_body`], compiled for AVX-512 or AVX2 where the CPU has it.
     pub(crate) fn fit_style_dispatch(
         engine: &Engine<'_>,
         style_index: usize,
@@ -469,7 +469,7 @@ impl<'a> Engine<'a> {
         guides: &[Strip],
         accepted: &AcceptedHair,
     ) -> Result<Suggestion> {
-        // The per-strip loops compiled for AVX2 where the CPU has it (the same bits: see
+        // The per-strip loops compiled for AVX-512 or AVX2 where the CPU has it (the same bits: see
         // `crate::cpu`).
         fit_style_dispatch(self, style_index, guides, accepted)
     }
