@@ -11,6 +11,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     prepare_environment();
+    cap_vector_copies();
     if std::env::args_os()
         .nth(1)
         .is_some_and(|a| a == "serve" || a == "client" || a == "loadtest")
@@ -61,6 +62,25 @@ fn prepare_environment() {
         unsafe {
             std::env::set_var(key, value);
         }
+    }
+}
+
+/// `HAIRBRUSH_VECTOR_COPY=baseline|avx2|avx512`: the suggestion's per-strip loops run at most that
+/// copy (`hairbrush_core::cpu`), to compare them on one machine or to rule one out; every copy
+/// gives the same bits. Unset, the best copy the CPU has runs; another value is said and ignored.
+fn cap_vector_copies() {
+    let Some(value) = std::env::var_os("HAIRBRUSH_VECTOR_COPY") else {
+        return;
+    };
+    match value
+        .to_str()
+        .and_then(hairbrush_core::cpu::Tier::from_name)
+    {
+        Some(cap) => hairbrush_core::cpu::set_tier_cap(cap),
+        None => eprintln!(
+            "note: HAIRBRUSH_VECTOR_COPY={} is not baseline, avx2 or avx512; ignored",
+            value.to_string_lossy()
+        ),
     }
 }
 

@@ -295,6 +295,24 @@ fn benches(c: &mut Criterion) {
     group.bench_function("fit_style_no_accepted", |b| {
         b.iter(|| engine_n.fit_style(style_index, &guides, &[]).expect("fits"))
     });
+    // Fit and meshes without accepted hair under each vector copy this CPU has, side by side
+    // (`hairbrush_core::cpu`: the same bits in each).
+    let no_hair = engine_n.accepted_hair(&[]);
+    for cap in hairbrush_core::cpu::Tier::ALL {
+        if cap > hairbrush_core::cpu::best_tier() {
+            continue;
+        }
+        hairbrush_core::cpu::set_tier_cap(cap);
+        group.bench_function(format!("fit_meshes_copy/{}", cap.name()), |b| {
+            b.iter(|| {
+                let s = engine_n
+                    .fit_style_over(style_index, &guides, &no_hair)
+                    .expect("fits");
+                black_box(engine_n.strip_mesh(&s).expect("mesh"))
+            })
+        });
+    }
+    hairbrush_core::cpu::set_tier_cap(hairbrush_core::cpu::Tier::Avx512);
     group.bench_function("whole_no_accepted", |b| {
         b.iter(|| {
             let s = engine_n

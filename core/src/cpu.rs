@@ -32,6 +32,9 @@ pub enum Tier {
 }
 
 impl Tier {
+    /// Every tier, the baseline first.
+    pub const ALL: [Tier; 3] = [Tier::Baseline, Tier::Avx2, Tier::Avx512];
+
     /// A short name: `baseline`, `avx2` or `avx512`.
     pub fn name(self) -> &'static str {
         match self {
@@ -39,6 +42,11 @@ impl Tier {
             Self::Avx2 => "avx2",
             Self::Avx512 => "avx512",
         }
+    }
+
+    /// The tier of a [`Tier::name`].
+    pub fn from_name(name: &str) -> Option<Tier> {
+        Self::ALL.into_iter().find(|t| t.name() == name)
     }
 }
 
@@ -69,17 +77,39 @@ pub fn has_avx512() -> bool {
     }
 }
 
-/// The copy [`vector_copies`]'s functions run on this CPU (in tests, at most the cap that
-/// [`with_tier_cap`] sets on the thread).
-#[inline]
-pub fn tier() -> Tier {
-    let best = if has_avx512() {
+/// The best copy this CPU can run.
+pub fn best_tier() -> Tier {
+    if has_avx512() {
         Tier::Avx512
     } else if has_avx2() {
         Tier::Avx2
     } else {
         Tier::Baseline
+    }
+}
+
+/// The most [`tier`] picks, for every thread (see [`set_tier_cap`]): a `Tier` as `u8`.
+static GLOBAL_TIER_CAP: std::sync::atomic::AtomicU8 =
+    std::sync::atomic::AtomicU8::new(Tier::Avx512 as u8);
+
+/// From now on, on every thread, [`vector_copies`]'s functions run at most the `cap` copy (the
+/// best one by default): so that a benchmark can set the copies side by side, or a user rule one
+/// out (`HAIRBRUSH_VECTOR_COPY`, read by the app). Every copy gives the same bits, so this changes
+/// only the speed.
+pub fn set_tier_cap(cap: Tier) {
+    GLOBAL_TIER_CAP.store(cap as u8, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The copy [`vector_copies`]'s functions run: the best this CPU has, at most the cap of
+/// [`set_tier_cap`] (and in tests, at most the one that [`with_tier_cap`] sets on the thread).
+#[inline]
+pub fn tier() -> Tier {
+    let cap = match GLOBAL_TIER_CAP.load(std::sync::atomic::Ordering::Relaxed) {
+        0 => Tier::Baseline,
+        1 => Tier::Avx2,
+        _ => Tier::Avx512,
     };
+    let best = best_tier().min(cap);
     #[cfg(test)]
     let best = best.min(TIER_CAP.with(std::cell::Cell::get));
     best
