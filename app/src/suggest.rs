@@ -128,6 +128,42 @@ pub struct BenchSpec {
     pub with_accepted: bool,
 }
 
+/// How fast this core runs right now, for reading a benchmark's times: these shared 2-core hosts
+/// swing by 2–3× within minutes (the other tenants), and two figures tell a slow spell from a
+/// slower build. `mul_chain_ns`: one step of a chain of dependent 64-bit multiply-adds (the
+/// clock: four cycles, 1.3 ns at 3 GHz). `chase_8mib_ns`: one step of a random cyclic pointer chase
+/// through 8 MiB (the memory a suggestion's working set lives in: the last-level cache when the
+/// host is calm, main memory when it is not).
+pub fn host_probe() -> serde_json::Value {
+    const STEPS: u64 = 20_000_000;
+    let t0 = Instant::now();
+    // Squaring, so that the compiler cannot fold several steps into one as it can an affine map.
+    let mut x = std::hint::black_box(3u64);
+    let c = std::hint::black_box(1_442_695_040_888_963_407u64);
+    for _ in 0..STEPS {
+        x = x.wrapping_mul(x).wrapping_add(c);
+    }
+    std::hint::black_box(x);
+    let mul_chain_ns = t0.elapsed().as_secs_f64() * 1e9 / STEPS as f64;
+    // One cycle through every slot (Sattolo's shuffle), so that the chase visits them all.
+    let n = (8 << 20) / size_of::<u32>();
+    let mut next: Vec<u32> = (0..n as u32).collect();
+    let mut rng = SplitMix64::new(7);
+    for i in (1..n).rev() {
+        let j = rng.below(i);
+        next.swap(i, j);
+    }
+    const CHASE: usize = 1_000_000;
+    let t0 = Instant::now();
+    let mut p = std::hint::black_box(0usize);
+    for _ in 0..CHASE {
+        p = next.get(p).map_or(0, |&q| q as usize);
+    }
+    std::hint::black_box(p);
+    let chase_8mib_ns = t0.elapsed().as_secs_f64() * 1e9 / CHASE as f64;
+    json!({"mul_chain_ns": mul_chain_ns, "chase_8mib_ns": chase_8mib_ns})
+}
+
 /// `bench suggest`: the whole suggestion (classification over the database, matching, fitting,
 /// propagation, deformation, merging, collision, meshes) for a style of `n_strips` strips. The
 /// meshes are timed as [`Engine::strip_mesh`] makes them (the topology shared between
@@ -226,12 +262,14 @@ pub fn run_bench(
     })?;
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    // The host's speed just after the timed runs (see `host_probe`).
+    let host = host_probe();
     Ok(json!({
         "p50_us": pick(0.5), "p99_us": pick(0.99), "n": times.len(),
         "n_strips": n_strips, "n_guides": n_guides, "min_us": times[0], "max_us": times[times.len() - 1],
         "n_accepted": accepted.len(), "n_suggested": fitted.strips.len(),
         "removed_by_merge": fitted.removed_by_merge, "classifier": classifier.name(),
-        "vector_copy": hairbrush_core::cpu::tier().name(),
+        "vector_copy": hairbrush_core::cpu::tier().name(), "host": host,
         "stages_p50_us": {"classify": classify_us, "fit_style": fit_us, "mesh": mesh_us,
             "full_mesh": full_mesh_us, "accepted_hair": accepted_us},
         "mesh_hash": hash

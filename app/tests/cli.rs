@@ -400,6 +400,21 @@ fn bench_suggest_reports_percentiles() {
         report["removed_by_merge"].as_u64().unwrap_or(0) > 0,
         "{report}"
     );
+    // Which vector copy ran, and how fast the host was (a clock step of a few cycles, a chase
+    // step of at least a cache hit and far under a millisecond).
+    assert!(
+        ["baseline", "avx2", "avx512"].contains(&report["vector_copy"].as_str().unwrap_or("")),
+        "{report}"
+    );
+    let host = |k: &str| report["host"][k].as_f64().unwrap_or(-1.0);
+    assert!(
+        host("mul_chain_ns") > 0.05 && host("mul_chain_ns") < 1e3,
+        "{report}"
+    );
+    assert!(
+        host("chase_8mib_ns") > 0.1 && host("chase_8mib_ns") < 1e6,
+        "{report}"
+    );
     let none = hairbrush(&[
         "bench",
         "suggest",
