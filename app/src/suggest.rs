@@ -262,7 +262,7 @@ pub fn run_bench(
     })?;
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
-    // The host's speed just after the timed runs (see `host_probe`).
+    // The host's speed after the timed runs and the stages' medians (see `host_probe`).
     let host = host_probe();
     Ok(json!({
         "p50_us": pick(0.5), "p99_us": pick(0.99), "n": times.len(),

@@ -5,7 +5,7 @@
 //! plus the fitting stage alone, and importing the six MakeHuman card meshes. Run with `cargo bench -p hairbrush-core --bench pipeline`.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cache, cluster, imported, scalp};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, cache, cluster, imported, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::import::cards::{CardOptions, cards_to_strips};
 use hairbrush_core::levelset::LevelSet;
@@ -17,9 +17,7 @@ use std::hint::black_box;
 
 /// `k` outer strips of `style` spread evenly through its outer layer (where the guides lie).
 fn spread_outer_strips(style: &hairbrush_core::db::Style, k: usize) -> Vec<usize> {
-    let outer: Vec<usize> = (0..style.n_strips())
-        .filter(|&i| style.strips[i].layer == Layer::Outer)
-        .collect();
+    let outer = style.outer_strips();
     (0..k).map(|g| outer[g * outer.len() / k]).collect()
 }
 

@@ -7,7 +7,7 @@
 //!
 //! `cargo run --release -p hairbrush-core --example profile_suggest -- [RUNS] [none|half] [STRIPS]`
 
-use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+use hairbrush_core::db::{Curl, DEFAULT_SEED, Database, cluster, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::strip::Strip;
 use hairbrush_core::suggest::{Engine, SuggestConfig};
@@ -47,9 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Vec::new()
     };
     let style = &db.styles[0];
-    let outer: Vec<usize> = (0..style.n_strips())
-        .filter(|&i| style.strips[i].layer == Layer::Outer)
-        .collect();
+    let outer = style.outer_strips();
     let guides: Vec<Strip> = (0..6)
         .map(|g| {
             let i = outer[g * outer.len() / 6];

@@ -88,31 +88,47 @@ pub fn best_tier() -> Tier {
     }
 }
 
-/// The most [`tier`] picks, for every thread (see [`set_tier_cap`]): a `Tier` as `u8`.
-static GLOBAL_TIER_CAP: std::sync::atomic::AtomicU8 =
-    std::sync::atomic::AtomicU8::new(Tier::Avx512 as u8);
+/// The copy [`tier`] picks for every thread, as a `Tier`'s `u8`: the best this CPU has, found at the
+/// first call, or what [`set_tier_cap`] left; [`UNCHOSEN`] before either.
+static CHOSEN_TIER: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(UNCHOSEN);
+const UNCHOSEN: u8 = u8::MAX;
 
 /// From now on, on every thread, [`vector_copies`]'s functions run at most the `cap` copy (the
 /// best one by default): so that a benchmark can set the copies side by side, or a user rule one
 /// out (`HAIRBRUSH_VECTOR_COPY`, read by the app). Every copy gives the same bits, so this changes
 /// only the speed.
 pub fn set_tier_cap(cap: Tier) {
-    GLOBAL_TIER_CAP.store(cap as u8, std::sync::atomic::Ordering::Relaxed);
+    CHOSEN_TIER.store(
+        best_tier().min(cap) as u8,
+        std::sync::atomic::Ordering::Relaxed,
+    );
 }
 
 /// The copy [`vector_copies`]'s functions run: the best this CPU has, at most the cap of
-/// [`set_tier_cap`] (and in tests, at most the one that [`with_tier_cap`] sets on the thread).
+/// [`set_tier_cap`] (and in tests, at most the one that [`with_tier_cap`] sets on the thread). One
+/// atomic load once the CPU's features have been read.
 #[inline]
 pub fn tier() -> Tier {
-    let cap = match GLOBAL_TIER_CAP.load(std::sync::atomic::Ordering::Relaxed) {
+    use std::sync::atomic::Ordering::Relaxed;
+    let chosen = match CHOSEN_TIER.load(Relaxed) {
+        UNCHOSEN => {
+            // The first call: keep the best copy unless a cap has been set meanwhile.
+            let best = best_tier() as u8;
+            match CHOSEN_TIER.compare_exchange(UNCHOSEN, best, Relaxed, Relaxed) {
+                Ok(_) => best,
+                Err(set) => set,
+            }
+        }
+        set => set,
+    };
+    let chosen = match chosen {
         0 => Tier::Baseline,
         1 => Tier::Avx2,
         _ => Tier::Avx512,
     };
-    let best = best_tier().min(cap);
     #[cfg(test)]
-    let best = best.min(TIER_CAP.with(std::cell::Cell::get));
-    best
+    let chosen = chosen.min(TIER_CAP.with(std::cell::Cell::get));
+    chosen
 }
 
 #[cfg(test)]
@@ -214,7 +230,7 @@ pub(crate) fn prefetch<T>(start: *const T, bytes: usize) {
 #[cfg(test)]
 mod tests {
     use super::{Tier, has_avx2, has_avx512, tier, with_tier_cap};
-    use crate::db::{Curl, DEFAULT_SEED, Database, Layer, cluster, scalp};
+    use crate::db::{Curl, DEFAULT_SEED, Database, cluster, scalp};
     use crate::head::{
         Head, resolve_axis_collision_around_dispatch, resolve_axis_collision_dispatch,
     };
@@ -272,9 +288,7 @@ mod tests {
         let engine = Engine::new(&head, &db, SuggestConfig::default());
         let style = &db.styles[0];
         let mut rng = SplitMix64::new(11);
-        let outer: Vec<usize> = (0..style.n_strips())
-            .filter(|&i| style.strips[i].layer == Layer::Outer)
-            .collect();
+        let outer = style.outer_strips();
         let guides: Vec<Strip> = (0..6)
             .map(|g| {
                 let i = outer[g * outer.len() / 6];

@@ -3,7 +3,7 @@
 //! CPU has (a process of its own, since the cap holds for every thread).
 
 use hairbrush_core::cpu::{Tier, best_tier, set_tier_cap, tier};
-use hairbrush_core::db::{DEFAULT_SEED, Database, Layer, cluster, scalp};
+use hairbrush_core::db::{DEFAULT_SEED, Database, cluster, scalp};
 use hairbrush_core::head::Head;
 use hairbrush_core::strip::Strip;
 use hairbrush_core::suggest::{Engine, SuggestConfig};
@@ -28,9 +28,7 @@ fn every_copy_gives_the_same_suggestion() {
         styles: vec![style],
     };
     let style = &db.styles[0];
-    let outer: Vec<usize> = (0..style.n_strips())
-        .filter(|&i| style.strips[i].layer == Layer::Outer)
-        .collect();
+    let outer = style.outer_strips();
     // Guides halfway between two variations, so that blending, deformation and collision all
     // have work.
     let guides: Vec<Strip> = (0..6)

@@ -3,7 +3,7 @@
 //! outer strips by farthest-point sampling of their roots and take each one's nearest outer strips by
 //! d_SM on the base model).
 
-use super::{Layer, Style};
+use super::Style;
 use crate::distance::distance_strip_strip;
 
 /// Number of clusters per style.
@@ -13,9 +13,7 @@ pub const CLUSTER_SIZE: usize = 10;
 
 /// Computes the clusters of a style (indices into `style.strips`), deterministically.
 pub fn representative_clusters(style: &Style) -> Vec<Vec<u32>> {
-    let outer: Vec<usize> = (0..style.strips.len())
-        .filter(|&i| style.strips[i].layer == Layer::Outer)
-        .collect();
+    let outer = style.outer_strips();
     if outer.is_empty() {
         return Vec::new();
     }

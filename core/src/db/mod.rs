@@ -141,6 +141,13 @@ impl Style {
         self.strips.len()
     }
 
+    /// Indices of the outer-layer strips (the blending bases a guide is matched to), in order.
+    pub fn outer_strips(&self) -> Vec<usize> {
+        (0..self.n_strips())
+            .filter(|&i| self.strips[i].layer == Layer::Outer)
+            .collect()
+    }
+
     /// Number of outer-layer strips.
     pub fn n_outer(&self) -> usize {
         self.strips

@@ -6,7 +6,7 @@ use super::make::Selection;
 use super::op::StrokeRole;
 use super::script::Action;
 use crate::brush::{BrushKind, BrushParams};
-use crate::db::{Database, Layer};
+use crate::db::Database;
 use crate::rng::SplitMix64;
 use glam::Vec3;
 
@@ -53,9 +53,7 @@ pub fn random_stroke(db: &Database, rng: &mut SplitMix64, radius: f32) -> Vec<Ve
         .filter(|s| s.id.starts_with("scalp-"))
         .collect();
     let style = scalp[rng.below(scalp.len())];
-    let outer: Vec<usize> = (0..style.n_strips())
-        .filter(|&i| style.strips[i].layer == Layer::Outer)
-        .collect();
+    let outer = style.outer_strips();
     let i = if outer.is_empty() {
         rng.below(style.n_strips())
     } else {

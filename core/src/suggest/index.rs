@@ -334,10 +334,8 @@ impl PreparedStyle {
         };
         let outer_tree = keyed(&mut style.models.iter().enumerate());
         let base_tree = keyed(&mut style.models.iter().enumerate().take(1));
-        let mean_key_strips: Vec<u32> = (0..n)
-            .filter(|&i| style.strips[i].layer == Layer::Outer)
-            .map(|i| i as u32)
-            .collect();
+        let mean_key_strips: Vec<u32> =
+            style.outer_strips().into_iter().map(|i| i as u32).collect();
         let model_keys: Vec<Vec<[f32; 9]>> = style
             .models
             .iter()
